@@ -1,0 +1,3 @@
+from dectrig_net.cli import main
+
+main()

@@ -1,0 +1,335 @@
+"""The ``dectrig`` command line.
+
+Exit codes: 0 success; 1 the run failed (a role crashed, a timeout); 2 bad
+input (scenario, option, file), reported in one line without a traceback;
+130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from dectrig_net.scenario import ScenarioError, describe_builtins, load_scenario, to_toml
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Testbed for decentralized event-triggered control over zenoh.",
+)
+
+ScenarioArg = Annotated[str, typer.Argument(help="Built-in scenario name or path to a TOML file.")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Seed of every link's random stream.")]
+DurationOpt = Annotated[float | None, typer.Option("--duration", help="Plant seconds to run.")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override a scenario key, e.g. --set network.sensor_to_controller.latency=0.002 "
+        "(value in TOML syntax); repeatable.",
+    ),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object to stdout.")]
+ConnectOpt = Annotated[
+    str, typer.Option("--connect", help="Router endpoint, e.g. tcp/127.0.0.1:7447.")
+]
+RunIdOpt = Annotated[str, typer.Option("--run-id", help="Run id shared by every role of a run.")]
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+def _setup(
+    scenario: str,
+    seed: int | None = None,
+    duration: float | None = None,
+    overrides: list[str] | None = None,
+) -> Any:
+    from dectrig_net.roles import prepare
+
+    try:
+        scn = load_scenario(scenario)
+        if overrides:
+            from dectrig_net.scenario import apply_overrides
+
+            scn = apply_overrides(scn, overrides)
+        if duration is not None and not (duration > 0 and duration <= 1e6):
+            raise ScenarioError("--duration", f"expected a number in (0, 1e6], got {duration}")
+        if seed is not None and seed < 0:
+            raise ScenarioError("--seed", f"expected an integer >= 0, got {seed}")
+        return prepare(scn, seed=seed, duration=duration)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+
+
+def _emit(summary: dict[str, Any], as_json: bool) -> None:
+    from dectrig_net.summary import format_human
+
+    if as_json:
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        typer.echo(format_human(summary))
+
+
+@app.command()
+def scenarios() -> None:
+    """List the built-in scenarios."""
+    for name, desc in describe_builtins():
+        typer.echo(f"{name:<20} {desc}")
+
+
+@app.command()
+def show(scenario: ScenarioArg, set_: SetOpt = None) -> None:
+    """Print the fully resolved scenario as TOML (copy it, edit it, run it)."""
+    from dectrig_net.scenario import apply_overrides
+
+    try:
+        scn = load_scenario(scenario)
+        if set_:
+            scn = apply_overrides(scn, set_)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+    typer.echo(to_toml(scn), nl=False)
+
+
+@app.command()
+def design(scenario: ScenarioArg, as_json: JsonOpt = False) -> None:
+    """The design numbers: P, eigenvalues of the closed loop, w_i, T_i, tau's coefficients."""
+    import numpy as np
+
+    setup = _setup(scenario)
+    d = setup.design.to_dict()
+    if as_json:
+        typer.echo(json.dumps(d))
+        return
+    np.set_printoptions(precision=5, suppress=False, linewidth=100)
+    typer.echo(f"scenario {setup.scenario.name}   level c = {setup.design.c}")
+    typer.echo(f"P =\n{np.array(setup.design.P)}")
+    eig = ", ".join(
+        f"{z.real:.4f}{z.imag:+.4f}i" if abs(z.imag) > 1e-12 else f"{z.real:.4f}"
+        for z in setup.design.eigenvalues
+    )
+    typer.echo(f"eigenvalues of the closed loop: {eig}")
+    typer.echo(f"{'i':>3} {'w_i':>10} {'W_i':>10} {'a0':>10} {'a1':>10} {'a2':>10} {'T_i [ms]':>9}")
+    dd = setup.design
+    for i in range(setup.n):
+        typer.echo(
+            f"{i + 1:>3} {dd.w[i]:>10.5f} {dd.W[i]:>10.5f} {dd.a0[i]:>10.4f} "
+            f"{dd.a1[i]:>10.4f} {float(np.broadcast_to(dd.a2, dd.w.shape)[i]):>10.4f} "
+            f"{1e3 * dd.T[i]:>9.3f}"
+        )
+
+
+@app.command()
+def simulate(
+    scenario: ScenarioArg,
+    as_json: JsonOpt = False,
+    duration: DurationOpt = None,
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Run the closed loop in one process (virtual time, exact event instants)."""
+    from dectrig_net.engine import simulate as run_sim
+
+    setup = _setup(scenario, seed, duration, set_)
+    _emit(run_sim(setup), as_json)
+
+
+def _progress_printer(enabled: bool) -> Any:
+    if not enabled:
+        return None
+    state = {"last": 0.0}
+
+    def show(t: float, tx: int, lag: float | None) -> None:
+        now = time.monotonic()
+        if now - state["last"] < 0.2:
+            return
+        state["last"] = now
+        extra = "" if lag is None else f"  behind wall clock {1e3 * lag:7.1f} ms"
+        sys.stderr.write(f"\r  plant time {t:9.3f} s  transmissions {tx:7d}{extra}")
+        sys.stderr.flush()
+
+    return show
+
+
+@app.command()
+def run(
+    scenario: ScenarioArg,
+    clock: Annotated[str, typer.Option(help="virtual (deterministic) or realtime")] = "virtual",
+    speed: Annotated[float, typer.Option(help="Plant seconds per wall second (realtime)")] = 1.0,
+    seed: SeedOpt = None,
+    duration: DurationOpt = None,
+    as_json: JsonOpt = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress, summary only")] = False,
+    no_viz: Annotated[bool, typer.Option("--no-viz", help="Run without the Rerun logger")] = False,
+    record: Annotated[Path | None, typer.Option(help="Recording file (.rrd)")] = None,
+    serve: Annotated[
+        bool, typer.Option("--serve", help="Serve the recording live (gRPC, 127.0.0.1)")
+    ] = False,
+    listen: Annotated[str, typer.Option(help="Router listen endpoint")] = "tcp/127.0.0.1:0",
+    set_: SetOpt = None,
+) -> None:
+    """Run the testbed: a zenoh router and one OS process per role."""
+    from dectrig_net.launcher import Launch
+    from dectrig_net.node import RunAborted, install_signal_handlers
+    from dectrig_net.transport import TransportError, check_endpoint
+
+    if clock not in ("virtual", "realtime"):
+        raise fail(f"--clock: expected virtual or realtime, got {clock!r}")
+    if not (0.001 <= speed <= 1000):
+        raise fail(f"--speed: expected a number in [0.001, 1000], got {speed}")
+    try:
+        check_endpoint(listen)
+    except TransportError as exc:
+        raise fail(f"--listen: {exc}") from None
+    setup = _setup(scenario, seed, duration, set_)
+    logger_args = None
+    if not no_viz:
+        from viz.sinks import default_record_path, logger_cli_args
+
+        if record is None and not serve:
+            record = default_record_path(setup.scenario.name)
+            if not as_json and not quiet:
+                typer.echo(f"recording to {record}", err=True)
+        logger_args = logger_cli_args(record, serve)
+    install_signal_handlers()
+    progress = _progress_printer(sys.stderr.isatty() and not (quiet or as_json))
+    launch = Launch(
+        setup, clock=clock, speed=speed, listen=listen, progress=progress, logger_args=logger_args
+    )
+    try:
+        summary = launch.run()
+    except RunAborted as exc:
+        raise fail(f"run failed: {exc}", 1) from None
+    except KeyboardInterrupt:
+        raise fail("interrupted; every process of the run was stopped", 130) from None
+    if progress is not None:
+        sys.stderr.write("\n")
+    _emit(summary, as_json)
+    if summary.get("stopped"):
+        raise typer.Exit(1)
+
+
+@app.command()
+def router(
+    listen: Annotated[str, typer.Option(help="Endpoint to listen on")] = "tcp/127.0.0.1:0",
+    parent_pid: Annotated[int | None, typer.Option(hidden=True)] = None,
+) -> None:
+    """A zenoh router (prints the endpoint it listens on, then serves until stopped)."""
+    import os
+
+    from dectrig_net.node import install_signal_handlers
+    from dectrig_net.transport import TransportError, check_endpoint, open_router
+
+    try:
+        check_endpoint(listen)
+    except TransportError as exc:
+        raise fail(f"--listen: {exc}") from None
+    install_signal_handlers()
+    try:
+        session, locators = open_router(listen)
+    except Exception as exc:  # zenoh raises its own error type for a busy port
+        raise fail(f"cannot listen on {listen}: {exc}", 1) from None
+    try:
+        sys.stdout.write(locators[0] + "\n")
+        sys.stdout.flush()
+        while parent_pid is None or os.getppid() == parent_pid:
+            time.sleep(0.2)
+    finally:
+        session.close()
+
+
+def _role(setup: Any, name: str, connect: str, run_id: str) -> None:
+    from dectrig_net.node import run_role
+    from dectrig_net.transport import TransportError, check_endpoint, check_run_id
+
+    try:
+        check_endpoint(connect)
+        check_run_id(run_id)
+    except TransportError as exc:
+        raise fail(str(exc)) from None
+    raise typer.Exit(run_role(setup, name, connect, run_id))
+
+
+@app.command()
+def plant(
+    scenario: ScenarioArg,
+    connect: ConnectOpt,
+    run_id: RunIdOpt,
+    seed: SeedOpt = None,
+    duration: DurationOpt = None,
+) -> None:
+    """The plant process."""
+    _role(_setup(scenario, seed, duration), "plant", connect, run_id)
+
+
+@app.command()
+def controller(
+    scenario: ScenarioArg,
+    connect: ConnectOpt,
+    run_id: RunIdOpt,
+    seed: SeedOpt = None,
+    duration: DurationOpt = None,
+) -> None:
+    """The controller process."""
+    _role(_setup(scenario, seed, duration), "controller", connect, run_id)
+
+
+@app.command()
+def sensor(
+    scenario: ScenarioArg,
+    connect: ConnectOpt,
+    run_id: RunIdOpt,
+    index: Annotated[int, typer.Option("--index", help="Sensor index, 1..n")],
+    seed: SeedOpt = None,
+    duration: DurationOpt = None,
+) -> None:
+    """One sensor process."""
+    setup = _setup(scenario, seed, duration)
+    if not 1 <= index <= setup.n:
+        raise fail(f"--index: expected 1..{setup.n}, got {index}")
+    _role(setup, f"sensor/{index}", connect, run_id)
+
+
+@app.command()
+def supervise(
+    scenario: ScenarioArg,
+    connect: ConnectOpt,
+    run_id: RunIdOpt,
+    clock: Annotated[str, typer.Option()] = "virtual",
+    speed: Annotated[float, typer.Option()] = 1.0,
+    seed: SeedOpt = None,
+    duration: DurationOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Drive a run whose roles were started by hand, and print its summary."""
+    from dectrig_net.node import RunAborted, install_signal_handlers
+    from dectrig_net.node import supervise as sup
+
+    setup = _setup(scenario, seed, duration)
+    install_signal_handlers()
+    try:
+        summary = sup(setup, connect, run_id, clock=clock, speed=speed)
+    except RunAborted as exc:
+        raise fail(f"run failed: {exc}", 1) from None
+    _emit(summary, as_json)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""The in-memory engine: every role in one process, virtual time.
+
+This is ``dectrig simulate``. It runs the same role code and the same
+coordinator as the networked testbed; only the transport differs (a list
+instead of zenoh), so with the same seed both give identical results.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from dectrig_net.protocol import Coordinator, Out, RoleRunner
+from dectrig_net.roles import Setup, make_runner, role_names
+from dectrig_net.summary import build_summary, sensor_entry
+
+Observer = Callable[[str, list[Out]], None]
+
+
+def runner_report(runner: RoleRunner) -> dict[str, Any]:
+    """What a role hands in at the end: its results, its links, what it rejected."""
+    rep = dict(runner.role.report())
+    rep["links"] = {link.name: link.stats.to_dict() for link in runner.links.values()}
+    rep["rejected"] = runner.rejected
+    return rep
+
+
+def summarize(
+    setup: Setup,
+    reports: dict[str, dict[str, Any]],
+    *,
+    clock: str,
+    end_time: float,
+    stopped: str | None,
+    coordination: dict[str, Any] | None = None,
+    wall_time: float | None = None,
+    lost: dict[int, float] | None = None,
+    extra_links: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    sensors = []
+    links: dict[str, dict[str, Any]] = {}
+    malformed: dict[str, int] = {}
+    for name, rep in reports.items():
+        links.update(rep.get("links", {}))
+        malformed[name] = int(rep.get("rejected", 0)) + int(rep.get("malformed", 0))
+    for i in range(1, setup.n + 1):
+        rep = reports.get(
+            f"sensor/{i}",
+            {"times": [], "w": float(setup.design.w[i - 1]), "T": float(setup.sensor_T()[i - 1])},
+        )
+        extra: dict[str, Any] = {}
+        if lost and i in lost:
+            extra["lost_at"] = lost[i]
+        sensors.append(
+            sensor_entry(
+                i,
+                float(setup.design.w[i - 1]),
+                float(setup.sensor_T()[i - 1]),
+                rep["times"],
+                end_time,
+                **extra,
+            )
+        )
+    for name, extra_stats in (extra_links or {}).items():
+        links.setdefault(name, {}).update(extra_stats)
+    return build_summary(
+        scenario=setup.scenario.name,
+        duration=end_time,
+        trigger=setup.scenario.run.trigger,
+        seed=setup.seed,
+        clock=clock,
+        plant=reports["plant"],
+        controller=reports["controller"],
+        sensors=sensors,
+        links=links,
+        updates_enabled=setup.scenario.controller.updates,
+        stopped=stopped,
+        coordination=coordination,
+        malformed=malformed,
+        wall_time=wall_time,
+    )
+
+
+def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
+    wall0 = time.perf_counter()
+    names = role_names(setup.n)
+    runners = {name: make_runner(setup, name) for name in names}
+    coord = Coordinator(names, setup.duration)
+    while (grant := coord.plan()) is not None:
+        results = [runners[name].step(grant.t, grant.step) for name in grant.active]
+        for sent, obs, done in results:
+            for env in sent:
+                runners[env.dst].receive(env)
+            if observer is not None and obs:
+                observer(done.name, obs)
+            coord.done(done)
+    t_end = coord.end_time
+    for name in names:
+        obs = runners[name].role.finish(t_end)
+        if observer is not None and obs:
+            observer(name, obs)
+    reports = {name: runner_report(r) for name, r in runners.items()}
+    return summarize(
+        setup,
+        reports,
+        clock="virtual",
+        end_time=t_end,
+        stopped=coord.halt,
+        coordination={"rounds": coord.rounds, "messages": 0},
+        wall_time=time.perf_counter() - wall0,
+    )

@@ -1,0 +1,166 @@
+"""``dectrig run``: a router and every role as its own OS process, then the supervisor.
+
+Processes are started with ``subprocess`` (never a fork after zenoh is open)
+in their own process group, so a terminal's Ctrl-C reaches only the launcher,
+which then shuts the run down in order. Every child also watches its parent
+(the router by pid, the roles by the supervisor's liveliness token), so even a
+SIGKILLed launcher leaves nothing running.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dectrig_net.node import RunAborted, supervise
+from dectrig_net.roles import Setup, role_names
+from dectrig_net.scenario import to_toml
+
+ROUTER_START_TIMEOUT = 10.0
+SHUTDOWN_GRACE = 2.0
+
+
+def new_run_id() -> str:
+    return f"run-{secrets.token_hex(4)}"
+
+
+def cli_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "dectrig_net", *args]
+
+
+@dataclass
+class ProcessGroup:
+    """The run's child processes; ``close`` leaves none of them behind."""
+
+    procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+
+    def start(
+        self, name: str, argv: list[str], *, stdout: int | None = None
+    ) -> subprocess.Popen[bytes]:
+        proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=stdout if stdout is not None else subprocess.DEVNULL,
+            stderr=None,
+            start_new_session=True,
+        )
+        self.procs[name] = proc
+        return proc
+
+    def pids(self) -> dict[str, int]:
+        return {name: p.pid for name, p in self.procs.items()}
+
+    def failed(self) -> list[tuple[str, int]]:
+        return [
+            (n, p.returncode)
+            for n, p in self.procs.items()
+            if p.poll() is not None and p.returncode != 0
+        ]
+
+    def close(self, order: list[str], grace: float = SHUTDOWN_GRACE) -> None:
+        """Wait briefly for a clean exit, then SIGTERM, then SIGKILL; in ``order``."""
+        names = [n for n in order if n in self.procs] + [n for n in self.procs if n not in order]
+        deadline = time.monotonic() + grace
+        for n in names:
+            p = self.procs[n]
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for sig, wait in ((signal.SIGTERM, grace), (signal.SIGKILL, grace)):
+            alive = [self.procs[n] for n in names if self.procs[n].poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            end = time.monotonic() + wait
+            for p in alive:
+                try:
+                    p.wait(timeout=max(0.0, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+
+def start_router(group: ProcessGroup, listen: str) -> str:
+    """Start ``dectrig router`` and read the endpoint it really listens on."""
+    proc = group.start(
+        "router",
+        cli_command("router", "--listen", listen, "--parent-pid", str(os.getpid())),
+        stdout=subprocess.PIPE,
+    )
+    assert proc.stdout is not None
+    result: list[str] = []
+
+    def read() -> None:
+        line = proc.stdout.readline().decode().strip() if proc.stdout else ""
+        result.append(line)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(ROUTER_START_TIMEOUT)
+    if not result or not result[0].startswith("tcp/"):
+        raise RunAborted(f"the router did not start within {ROUTER_START_TIMEOUT:.0f} s")
+    return result[0]
+
+
+@dataclass
+class Launch:
+    setup: Setup
+    clock: str = "virtual"
+    speed: float = 1.0
+    listen: str = "tcp/127.0.0.1:0"
+    run_id: str = field(default_factory=new_run_id)
+    progress: Callable[[float, int, float | None], None] | None = None
+    logger_args: list[str] | None = None  # argv tail for the logger process, None: no logger
+    on_started: Callable[[dict[str, int]], None] | None = None
+    summary: dict[str, Any] | None = None
+    group: ProcessGroup = field(default_factory=ProcessGroup)
+
+    def run(self) -> dict[str, Any]:
+        names = role_names(self.setup.n)
+        with tempfile.TemporaryDirectory(prefix="dectrig-") as tmp:
+            scenario_file = Path(tmp) / "scenario.toml"
+            # Every process reads the same fully resolved scenario (CLI overrides included).
+            scenario_file.write_text(to_toml(self.setup.scenario))
+            common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed)]
+            try:
+                endpoint = start_router(self.group, self.listen)
+                if self.logger_args is not None:
+                    self.group.start(
+                        "logger",
+                        cli_command("logger", *common, "--connect", endpoint, *self.logger_args),
+                    )
+                for name in names:
+                    if name.startswith("sensor/"):
+                        argv = cli_command(
+                            "sensor", *common, "--connect", endpoint, "--index", name.split("/")[1]
+                        )
+                    else:
+                        argv = cli_command(name, *common, "--connect", endpoint)
+                    self.group.start(name, argv)
+                if self.on_started is not None:
+                    self.on_started(self.group.pids())
+                self.summary = supervise(
+                    self.setup,
+                    endpoint,
+                    self.run_id,
+                    clock=self.clock,
+                    speed=self.speed,
+                    progress=self.progress,
+                )
+                return self.summary
+            finally:
+                self.group.close(["logger", *names, "router"])

@@ -1,0 +1,106 @@
+"""Emulated network links: latency, jitter and loss with a seeded stream per link.
+
+A link lives with its sender: when a message is sent the link decides, from
+its own random stream, whether the message is lost and, if not, when it is
+delivered. The same code runs in ``dectrig simulate`` and in every process of
+``dectrig run``, and each link's stream depends only on the run seed and the
+link's name, so impaired runs are reproducible and agree between the two.
+
+Links are FIFO: a message is never delivered before one sent earlier on the
+same link (as over a TCP connection), so jitter delays but never reorders.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dectrig_net.scenario import Jitter, LinkSpec, Loss
+
+
+def link_rng(seed: int, name: str) -> np.random.Generator:
+    """The random stream of one link: a function of the run seed and the link name only."""
+    return np.random.Generator(
+        np.random.PCG64(np.random.SeedSequence([seed, zlib.crc32(name.encode())]))
+    )
+
+
+@dataclass
+class LinkStats:
+    sent: int = 0
+    delivered: int = 0
+    dropped: int = 0
+    latency_sum: float = 0.0
+    latency_max: float = 0.0
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {
+            "sent": self.sent,
+            "delivered": self.delivered,
+            "dropped": self.dropped,
+            "mean_latency": self.latency_sum / self.delivered if self.delivered else 0.0,
+            "max_latency": self.latency_max,
+        }
+
+
+@dataclass
+class Link:
+    name: str
+    spec: LinkSpec
+    seed: int
+    stats: LinkStats = field(default_factory=LinkStats)
+    _bad: bool = False  # Gilbert-Elliott state
+    _last_delivery: float = -math.inf
+
+    def __post_init__(self) -> None:
+        self._rng = link_rng(self.seed, self.name)
+
+    def transmit(self, t: float) -> float | None:
+        """Send a message at time t: its delivery time, or None if it is lost."""
+        self.stats.sent += 1
+        if self._lost(self.spec.loss):
+            self.stats.dropped += 1
+            return None
+        delay = self.spec.latency + self._jitter(self.spec.jitter)
+        deliver = max(t + delay, self._last_delivery)
+        self._last_delivery = deliver
+        applied = deliver - t
+        self.stats.delivered += 1
+        self.stats.latency_sum += applied
+        self.stats.latency_max = max(self.stats.latency_max, applied)
+        return deliver
+
+    def _lost(self, loss: Loss | None) -> bool:
+        if loss is None:
+            return False
+        if loss.model == "bernoulli":
+            return bool(self._rng.random() < loss.p)
+        # Gilbert-Elliott: step the chain once per message, then lose with the
+        # loss probability of the state it is in.
+        flip = self._rng.random()
+        self._bad = (flip >= loss.p_bg) if self._bad else (flip < loss.p_gb)
+        p = loss.loss_bad if self._bad else loss.loss_good
+        return bool(self._rng.random() < p)
+
+    def _jitter(self, jitter: Jitter | None) -> float:
+        if jitter is None:
+            return 0.0
+        if jitter.dist == "uniform":
+            return float(self._rng.uniform(jitter.low, jitter.high))
+        # Truncated normal by rejection; bounded so a degenerate spec cannot spin.
+        for _ in range(10_000):
+            v = float(self._rng.normal(jitter.mean, jitter.std))
+            if jitter.low <= v <= jitter.high:
+                return v
+        return float(min(max(jitter.mean, jitter.low), jitter.high))
+
+
+def ge_stationary_loss(loss: Loss) -> float:
+    """Long-run loss rate of a Gilbert-Elliott chain (for checks and reports)."""
+    if loss.model == "bernoulli":
+        return loss.p
+    pi_bad = loss.p_gb / (loss.p_gb + loss.p_bg) if (loss.p_gb + loss.p_bg) > 0 else 0.0
+    return pi_bad * loss.loss_bad + (1 - pi_bad) * loss.loss_good

@@ -1,0 +1,296 @@
+"""The sans-I/O execution model shared by ``simulate`` and ``run``.
+
+Roles (plant, sensors, controller) are pure state machines: ``step(t, inbox)``
+takes the messages delivered at time t and returns what they send; they never
+touch a clock, a socket or a sleep. Around each role a :class:`RoleRunner`
+holds its inbox and its outgoing links (loss and latency are decided here, by
+the sender's own seeded link streams).
+
+Virtual time is a conservative discrete-event protocol run by a
+:class:`Coordinator` in supersteps: it grants a time t to the roles that have
+something due at t; each of them first waits until it holds every message that
+was sent to it so far (the coordinator tells it how many), processes the
+messages due at t and its own events at t, and reports back its next event
+time and what it sent. Messages sent at t with no latency are due at t again:
+another superstep (a microstep) at the same t. Nothing ever happens after a
+granted time, so there is no rollback, and because inboxes are processed in a
+canonical order (delivery time, sender, sequence number) the result does not
+depend on the order in which messages arrive. The in-memory engine and the
+zenoh processes execute exactly this, which is why they agree to the bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from dectrig_net.links import Link
+
+SCHEMA_VERSION = 1
+NETWORK_KINDS = ("segment", "tx", "u", "params")
+
+
+@dataclass(frozen=True)
+class Out:
+    """Something a role emits: a network message (``kind`` in NETWORK_KINDS,
+    addressed to ``dst``) or an observation for the logger (``kind`` "obs")."""
+
+    kind: str
+    dst: str
+    body: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Envelope:
+    kind: str
+    src: str
+    dst: str
+    seq: int
+    sent: float
+    deliver: float
+    body: dict[str, Any]
+
+    def order_key(self) -> tuple[float, str, int]:
+        return (self.deliver, self.src, self.seq)
+
+    def to_wire(self) -> dict[str, Any]:
+        return {
+            "v": SCHEMA_VERSION,
+            "kind": self.kind,
+            "src": self.src,
+            "dst": self.dst,
+            "seq": self.seq,
+            "sent": self.sent,
+            "deliver": self.deliver,
+            "body": self.body,
+        }
+
+    @staticmethod
+    def from_wire(d: Any) -> Envelope:
+        """Decode defensively: any deviation raises ValueError (the caller counts it)."""
+        if not isinstance(d, dict) or d.get("v") != SCHEMA_VERSION:
+            raise ValueError("wrong schema version")
+        kind, src, dst, seq = d.get("kind"), d.get("src"), d.get("dst"), d.get("seq")
+        sent, deliver, body = d.get("sent"), d.get("deliver"), d.get("body")
+        if kind not in NETWORK_KINDS or not isinstance(src, str) or not isinstance(dst, str):
+            raise ValueError("bad envelope header")
+        if not isinstance(seq, int) or isinstance(seq, bool) or not isinstance(body, dict):
+            raise ValueError("bad envelope header")
+        for v in (sent, deliver):
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise ValueError("bad envelope time")
+        return Envelope(kind, src, dst, seq, float(sent), float(deliver), body)
+
+
+class Role(Protocol):
+    name: str
+
+    def next_time(self) -> float:
+        """Earliest internal event (inf if none)."""
+        ...
+
+    def step(self, t: float, inbox: list[Envelope]) -> list[Out]:
+        """Handle the messages due at t (canonical order), then internal events due at t."""
+        ...
+
+    def finish(self, t_end: float) -> list[Out]:
+        """The run ends at t_end: last observations."""
+        ...
+
+    def halted(self) -> str | None:
+        """A reason to stop the whole run now (e.g. accumulating events), or None."""
+        ...
+
+    def report(self) -> dict[str, Any]:
+        """Final results of this role for the summary."""
+        ...
+
+
+def validate_body(env: Envelope) -> None:
+    """Check a delivered message's body; raise ValueError if it cannot be used."""
+    b = env.body
+
+    def finite(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    if env.kind == "tx":
+        if not (isinstance(b.get("index"), int) and finite(b.get("value"))):
+            raise ValueError("bad transmission")
+    elif env.kind == "u":
+        u = b.get("u")
+        if not (isinstance(u, list) and u and all(finite(v) for v in u)):
+            raise ValueError("bad input")
+    elif env.kind == "params":
+        for key in ("w", "T"):
+            v = b.get(key)
+            if not (isinstance(v, list) and v and all(finite(x) and x > 0 for x in v)):
+                raise ValueError("bad parameters")
+        if not finite(b.get("V_s")):
+            raise ValueError("bad parameters")
+    elif env.kind == "segment":
+        if not isinstance(b.get("coeffs"), list):
+            raise ValueError("bad segment")
+
+
+@dataclass
+class Done:
+    """A role's answer to a superstep."""
+
+    name: str
+    step: int
+    next_time: float
+    pending_min: float
+    sent: dict[str, tuple[int, float]]  # dst -> (count, earliest delivery)
+    halt: str | None = None
+    transmissions: int = 0
+
+
+@dataclass
+class RoleRunner:
+    """A role with its inbox and the links it sends on (no I/O)."""
+
+    role: Role
+    links: dict[str, Link]  # dst -> emulated link; a dst not here is ideal (sensing)
+    inbox: list[Envelope] = field(default_factory=list)
+    received: int = 0
+    rejected: int = 0  # delivered messages whose body failed validation
+    _seq: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.role.name
+
+    def receive(self, env: Envelope) -> None:
+        self.received += 1
+        self.inbox.append(env)
+
+    def pending_min(self) -> float:
+        return min((e.deliver for e in self.inbox), default=math.inf)
+
+    def step(self, t: float, step_no: int = 0) -> tuple[list[Envelope], list[Out], Done]:
+        due = sorted((e for e in self.inbox if e.deliver <= t), key=Envelope.order_key)
+        self.inbox = [e for e in self.inbox if e.deliver > t]
+        valid = []
+        for env in due:
+            try:
+                validate_body(env)
+                valid.append(env)
+            except ValueError:
+                self.rejected += 1
+        outs = self.role.step(t, valid)
+        sent, obs = self.route(t, outs)
+        summary: dict[str, tuple[int, float]] = {}
+        for env in sent:
+            count, first = summary.get(env.dst, (0, math.inf))
+            summary[env.dst] = (count + 1, min(first, env.deliver))
+        done = Done(
+            self.name,
+            step_no,
+            self.role.next_time(),
+            self.pending_min(),
+            summary,
+            self.role.halted(),
+            int(getattr(self.role, "transmission_count", 0)),
+        )
+        return sent, obs, done
+
+    def route(self, t: float, outs: list[Out]) -> tuple[list[Envelope], list[Out]]:
+        """Pass network messages through their links; observations go aside."""
+        sent: list[Envelope] = []
+        obs: list[Out] = []
+        for o in outs:
+            if o.kind == "obs":
+                obs.append(o)
+                continue
+            link = self.links.get(o.dst)
+            deliver = t if link is None else link.transmit(t)
+            if deliver is None:
+                obs.append(Out("obs", "", {"kind": "drop", "link": link.name, "t": t}))  # type: ignore[union-attr]
+                continue
+            seq = self._seq.get(o.dst, 0)
+            self._seq[o.dst] = seq + 1
+            sent.append(Envelope(o.kind, self.name, o.dst, seq, t, deliver, o.body))
+            if link is not None:
+                obs.append(
+                    Out(
+                        "obs",
+                        "",
+                        {"kind": "latency", "link": link.name, "t": t, "latency": deliver - t},
+                    )
+                )
+        return sent, obs
+
+
+@dataclass(frozen=True)
+class Grant:
+    step: int
+    t: float
+    active: tuple[str, ...]
+    expected: dict[str, int]  # active role -> messages it must hold before stepping
+
+
+@dataclass
+class Coordinator:
+    """Conservative time advance over a fixed set of roles (pure logic)."""
+
+    names: list[str]
+    duration: float
+    step_no: int = 0
+    t: float = 0.0
+    halt: str | None = None
+    halt_time: float | None = None
+    rounds: int = 0  # supersteps granted
+    _next: dict[str, float] = field(default_factory=dict)
+    _pending: dict[str, float] = field(default_factory=dict)
+    _expected: dict[str, int] = field(default_factory=dict)
+    _waiting: set[str] = field(default_factory=set)
+    # earliest delivery of what was sent to each role during the current step:
+    # a role's own report cannot include those (it stepped before they arrived)
+    _incoming: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for n in self.names:
+            self._next[n] = -math.inf  # everyone takes part in the first step at t = 0
+            self._pending[n] = math.inf
+            self._expected[n] = 0
+
+    def plan(self) -> Grant | None:
+        """The next superstep, or None when the run is over."""
+        assert not self._waiting, "plan() before every Done of the last step"
+        if self.halt is not None:
+            return None
+        due = {n: min(self._next[n], self._pending[n]) for n in self.names}
+        t = max(min(due.values()), 0.0)
+        if t > self.duration:
+            return None
+        if t < self.t:
+            raise RuntimeError(f"time would go backwards: {t} < {self.t}")
+        self.t = t
+        self.step_no += 1
+        self.rounds += 1
+        active = tuple(n for n in self.names if due[n] <= t)
+        self._waiting = set(active)
+        self._incoming = {}
+        return Grant(self.step_no, t, active, {n: self._expected[n] for n in active})
+
+    def done(self, d: Done) -> None:
+        if d.name not in self._waiting or d.step != self.step_no:
+            raise RuntimeError(f"unexpected report from {d.name} for step {d.step}")
+        self._waiting.discard(d.name)
+        self._next[d.name] = d.next_time
+        self._pending[d.name] = min(d.pending_min, self._incoming.get(d.name, math.inf))
+        for dst, (count, first) in d.sent.items():
+            self._expected[dst] = self._expected.get(dst, 0) + count
+            self._pending[dst] = min(self._pending.get(dst, math.inf), first)
+            self._incoming[dst] = min(self._incoming.get(dst, math.inf), first)
+        if d.halt is not None and self.halt is None:
+            self.halt, self.halt_time = d.halt, self.t
+
+    @property
+    def complete(self) -> bool:
+        return not self._waiting
+
+    @property
+    def end_time(self) -> float:
+        return self.halt_time if self.halt_time is not None else self.duration

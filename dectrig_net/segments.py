@@ -1,0 +1,138 @@
+"""Sensing segments: an accurate, compact representation of x(t) over [t0, t0 + h].
+
+The plant sends each sensor a segment whenever its input changes (and when a
+segment runs out) instead of a stream of samples. A segment is a Chebyshev
+interpolant of degree ``NODES - 1`` at Chebyshev points of the first kind;
+for the smooth, slow trajectories of a plant under a held input it is accurate
+to about 1e-13 relative, so a sensor finds its trigger instant by root
+finding on it, with no time quantisation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import chebyshev as C
+from scipy.optimize import brentq
+
+from dectrig_net.systems import Matrix, Vector
+
+NODES = 20
+# Chebyshev points of the first kind on [-1, 1] and the matrix that maps
+# values at them to coefficients (interpolation, computed once).
+_XI = np.cos(np.pi * (np.arange(NODES)[::-1] + 0.5) / NODES)
+_TO_COEFFS = np.linalg.inv(C.chebvander(_XI, NODES - 1))
+# Grid on which sign changes are looked for before polishing with brentq.
+_SCAN = 96
+
+
+def node_offsets(h: float) -> Vector:
+    """Times since t0 of the interpolation nodes of a segment of length h."""
+    return 0.5 * h * (_XI + 1.0)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """x_c(t) for the components ``comps`` on [t0, t0 + h].
+
+    ``coeffs`` has one row per component in ``comps`` (Chebyshev coefficients
+    in the variable ``xi = 2 (t - t0) / h - 1``).
+    """
+
+    t0: float
+    h: float
+    comps: tuple[int, ...]
+    coeffs: Matrix
+
+    @property
+    def t1(self) -> float:
+        return self.t0 + self.h
+
+    @staticmethod
+    def from_values(t0: float, h: float, comps: tuple[int, ...], values: Matrix) -> Segment:
+        """values: shape (len(comps), NODES), x at ``t0 + node_offsets(h)``."""
+        return Segment(t0, h, comps, np.asarray(values, dtype=float) @ _TO_COEFFS.T)
+
+    def _xi(self, t: float | Vector) -> float | Vector:
+        return 2.0 * (np.asarray(t, dtype=float) - self.t0) / self.h - 1.0
+
+    def __call__(self, t: float | Vector) -> Matrix:
+        """Values of every carried component at t (shape (len(comps),) or (len(comps), N))."""
+        return C.chebval(self._xi(t), self.coeffs.T)
+
+    def component(self, k: int) -> Segment:
+        """The same segment restricted to row k (a 1-component segment)."""
+        return Segment(self.t0, self.h, (self.comps[k],), self.coeffs[k : k + 1])
+
+    def tail(self) -> float:
+        """Size of the last two coefficients relative to the largest: an accuracy gauge."""
+        scale = float(np.max(np.abs(self.coeffs))) or 1.0
+        return float(np.max(np.abs(self.coeffs[:, -2:]))) / scale
+
+    def to_wire(self) -> dict[str, object]:
+        return {
+            "t0": self.t0,
+            "h": self.h,
+            "comps": list(self.comps),
+            "coeffs": self.coeffs.tolist(),
+        }
+
+    @staticmethod
+    def from_wire(d: dict[str, object]) -> Segment:
+        coeffs = np.asarray(d["coeffs"], dtype=float)
+        comps = tuple(int(c) for c in d["comps"])  # type: ignore[union-attr]
+        t0, h = float(d["t0"]), float(d["h"])  # type: ignore[arg-type]
+        if coeffs.shape != (len(comps), NODES) or not (h > 0 and math.isfinite(t0)):
+            raise ValueError("segment has the wrong shape")
+        if not np.all(np.isfinite(coeffs)):
+            raise ValueError("segment has non-finite coefficients")
+        return Segment(t0, h, comps, coeffs)
+
+
+def first_crossing(g: Callable[[Vector], Vector], a: float, b: float) -> float | None:
+    """First t in [a, b] where g(t) >= 0, or None.
+
+    ``g`` is vectorised. If g(a) >= 0 the answer is a. Otherwise the interval
+    is scanned for the first sign change, which is then polished by brentq to
+    about 1e-15 s. (Two crossings closer together than the scan spacing,
+    h / 96, would be missed: a touch-and-go of the trigger function inside a
+    sub-millisecond window.)
+    """
+    if not b >= a:
+        return None
+    ts = np.linspace(a, b, _SCAN + 1)
+    vals = g(ts)
+    if vals[0] >= 0.0:
+        return a
+    hits = np.nonzero(vals >= 0.0)[0]
+    if hits.size == 0:
+        return None
+    j = int(hits[0])
+    lo, hi = float(ts[j - 1]), float(ts[j])
+    if vals[j] == 0.0:
+        return hi
+
+    def g1(s: float) -> float:
+        return float(g(np.array([s]))[0])
+
+    root = float(brentq(g1, lo, hi, xtol=1e-15, rtol=8.9e-16))
+    # Narrow the bracket around brentq's answer and bisect to a few ulps, returning
+    # its upper end: the first representable instant at which the condition holds.
+    near_hi = min(hi, root + 4e-15)
+    if g1(near_hi) >= 0.0:
+        hi = near_hi
+    near_lo = max(lo, root - 4e-15)
+    if g1(near_lo) < 0.0:
+        lo = near_lo
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            break
+        if g1(mid) >= 0.0:
+            hi = mid
+        else:
+            lo = mid
+    return hi

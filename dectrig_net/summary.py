@@ -1,0 +1,128 @@
+"""The run summary: one schema for ``simulate``, ``run`` and ``inspect``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def interval_stats(times: list[float], duration: float) -> tuple[float | None, float | None]:
+    """Min and mean of the differences of consecutive transmission instants in [0, duration]."""
+    ts = np.array([t for t in times if 0.0 <= t <= duration])
+    if ts.size < 2:
+        return None, None
+    d = np.diff(ts)
+    return float(d.min()), float(d.mean())
+
+
+def sensor_entry(
+    index: int, w: float, T: float, times: list[float], duration: float, **extra: Any
+) -> dict[str, Any]:
+    mn, mean = interval_stats(times, duration)
+    return {
+        "index": index,
+        "w": w,
+        "T": T,
+        "transmissions": len(times),
+        "min_interval": mn,
+        "mean_interval": mean,
+        "times": list(times),
+        **extra,
+    }
+
+
+def build_summary(
+    *,
+    scenario: str,
+    duration: float,
+    trigger: str,
+    seed: int,
+    clock: str,
+    plant: dict[str, Any],
+    controller: dict[str, Any],
+    sensors: list[dict[str, Any]],
+    links: dict[str, dict[str, Any]],
+    updates_enabled: bool,
+    stopped: str | None = None,
+    coordination: dict[str, Any] | None = None,
+    malformed: dict[str, int] | None = None,
+    wall_time: float | None = None,
+) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "scenario": scenario,
+        "duration": duration,
+        "trigger": trigger,
+        "seed": seed,
+        "clock": clock,
+        "V0": plant["V0"],
+        "V_end": plant["V_end"],
+        "controller_updates": len(controller.get("updates", [])),
+        "sensors": sensors,
+    }
+    if updates_enabled:
+        out["updates"] = controller.get("updates", [])
+    out["links"] = links
+    out["stopped"] = stopped
+    if coordination is not None:
+        out["coordination"] = coordination
+    if malformed is not None:
+        out["malformed"] = malformed
+    if wall_time is not None:
+        out["wall_time"] = wall_time
+    return out
+
+
+def _ms(v: float | None) -> str:
+    return "-" if v is None else f"{1e3 * v:.2f}"
+
+
+def format_human(s: dict[str, Any]) -> str:
+    lines = [
+        f"scenario {s['scenario']}  trigger {s['trigger']}  clock {s.get('clock', '?')}  "
+        f"seed {s.get('seed', 0)}  duration {s['duration']} s",
+        "",
+        f"{'sensor':>6} {'w':>9} {'T [ms]':>8} {'tx':>6} {'min [ms]':>9} {'mean [ms]':>10}"
+        f" {'T/mean':>7}",
+    ]
+    for e in s["sensors"]:
+        ratio = "-" if not e["mean_interval"] else f"{e['T'] / e['mean_interval']:.2f}"
+        lost = f"  lost at t={e['lost_at']:.3f} s" if e.get("lost_at") is not None else ""
+        lines.append(
+            f"{e['index']:>6} {e['w']:>9.4f} {_ms(e['T']):>8} {e['transmissions']:>6}"
+            f" {_ms(e['min_interval']):>9} {_ms(e['mean_interval']):>10} {ratio:>7}{lost}"
+        )
+    lines += [
+        "",
+        f"V(0) = {s['V0']:.6g}   V(end) = {s['V_end']:.6g}   "
+        f"controller updates = {s['controller_updates']}",
+    ]
+    links = {k: v for k, v in s.get("links", {}).items() if v["sent"]}
+    if links:
+        lines += [
+            "",
+            f"{'link':<26} {'sent':>6} {'deliv':>6} {'drop':>5} {'mean lat':>9}"
+            f" {'max lat':>8} {'transport':>10}",
+        ]
+        for name, v in sorted(links.items()):
+            tr = v.get("transport_mean")
+            lines.append(
+                f"{name:<26} {v['sent']:>6} {v['delivered']:>6} {v['dropped']:>5}"
+                f" {_ms(v['mean_latency']):>9} {_ms(v['max_latency']):>8}"
+                f" {'-' if tr is None else _ms(tr):>10}"
+            )
+        lines.append("(latencies in ms; 'transport' is the measured middleware latency)")
+    coord = s.get("coordination")
+    if coord:
+        lines.append(
+            f"\ncoordination: {coord.get('rounds', 0)} rounds, {coord.get('messages', 0)} messages"
+        )
+    if s.get("malformed"):
+        bad = {k: v for k, v in s["malformed"].items() if v}
+        if bad:
+            lines.append(f"malformed messages ignored: {bad}")
+    if s.get("wall_time") is not None:
+        lines.append(f"wall time {s['wall_time']:.2f} s")
+    if s.get("stopped"):
+        lines.append(f"\nSTOPPED EARLY: {s['stopped']}")
+    return "\n".join(lines)

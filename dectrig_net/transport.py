@@ -1,0 +1,197 @@
+"""Zenoh plumbing: configs, the router, and a small bus for role processes.
+
+Facts this relies on (measured, see the project notes): multicast scouting
+must be off and endpoints explicit; roles connected to a router are clients;
+a ``namespace`` isolates runs completely; a callback subscriber runs on a
+zenoh thread, so callbacks only enqueue and the main thread does the work;
+sessions must be closed explicitly or the process never exits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import re
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
+RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+# zenoh starves callback threads behind a busy Python main thread unless the
+# interpreter switches threads often.
+SWITCH_INTERVAL = 0.0005
+
+
+class TransportError(RuntimeError):
+    pass
+
+
+def check_run_id(run_id: str) -> str:
+    if not RUN_ID_RE.match(run_id):
+        raise TransportError(
+            f"run id {run_id!r}: expected 1-64 characters of letters, digits, '-' or '_'"
+        )
+    return run_id
+
+
+def check_endpoint(endpoint: str) -> str:
+    if not re.match(r"^(tcp|udp|quic|tls|ws)/[^/]+:\d+$", endpoint):
+        raise TransportError(f"endpoint {endpoint!r}: expected e.g. tcp/127.0.0.1:7447")
+    return endpoint
+
+
+def make_config(
+    mode: str,
+    *,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    namespace: str | None = None,
+    lease_ms: int | None = None,
+) -> zenoh.Config:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", json.dumps(mode == "router"))
+    cfg.insert_json5("listen/endpoints", json.dumps(listen or []))
+    cfg.insert_json5("connect/endpoints", json.dumps(connect or []))
+    if namespace:
+        cfg.insert_json5("namespace", json.dumps(namespace))
+    if lease_ms is not None:
+        cfg.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
+        cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
+    if mode == "router":
+        cfg.insert_json5("adminspace/enabled", "true")
+    else:
+        # A role may start a moment before its router is reachable: retry.
+        cfg.insert_json5("connect/timeout_ms", json.dumps(10_000))
+        cfg.insert_json5("connect/exit_on_failure", "true")
+    return cfg
+
+
+def open_router(
+    listen: str = LOOPBACK_LISTEN, lease_ms: int | None = None
+) -> tuple[zenoh.Session, list[str]]:
+    """A router session and the locators it really listens on (the OS picks port 0)."""
+    session = zenoh.open(make_config("router", listen=[listen], lease_ms=lease_ms))
+    zid = str(session.zid())
+    locators: list[str] = []
+    for _ in range(50):
+        for reply in session.get(f"@/{zid}/router"):
+            if reply.ok is not None:
+                locators = list(json.loads(reply.ok.payload.to_bytes()).get("locators", []))
+        if locators:
+            break
+        time.sleep(0.02)
+    if not locators:
+        session.close()
+        raise TransportError("the router did not report where it listens")
+    return session, locators
+
+
+def namespace_for(run_id: str) -> str:
+    return f"dectrig/{run_id}"
+
+
+@dataclass(frozen=True)
+class Inbound:
+    key: str
+    payload: bytes
+    arrival: float  # time.time() when the callback ran
+
+
+class Bus:
+    """A role's zenoh session in its run's namespace; inbound samples go to one queue."""
+
+    def __init__(self, connect: str, run_id: str, lease_ms: int | None = None) -> None:
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        self.run_id = check_run_id(run_id)
+        self.session = zenoh.open(
+            make_config(
+                "client", connect=[connect], namespace=namespace_for(run_id), lease_ms=lease_ms
+            )
+        )
+        self.queue: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._keep: list[Any] = []
+        self.published = 0
+
+    def subscribe(self, key: str) -> None:
+        q = self.queue
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            q.put(Inbound(str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+        self._keep.append(self.session.declare_subscriber(key, on_sample))
+
+    def watch_liveliness(self, key: str, tag: str = "@alive") -> None:
+        """Presence changes as Inbound(key='@alive', payload=b'PUT <key>' or b'DELETE <key>')."""
+        q = self.queue
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
+            q.put(Inbound(tag, f"{kind} {sample.key_expr}".encode(), time.time()))
+
+        self._keep.append(
+            self.session.liveliness().declare_subscriber(key, on_sample, history=True)
+        )
+
+    def token(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def declare(self, key: str) -> zenoh.Publisher:
+        """The publisher of a key (declared once; declare early so it can be matched)."""
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+                express=True,
+            )
+            self._pubs[key] = pub
+        return pub
+
+    def matched(self, key: str) -> bool:
+        """Whether a subscriber for ``key`` is known: until then a put may go nowhere."""
+        return bool(self.declare(key).matching_status.matching)
+
+    def publish(self, key: str, obj: Any) -> None:
+        self.declare(key).put(encode(obj))
+        self.published += 1
+
+    def get(self, timeout: float) -> Inbound | None:
+        try:
+            return (
+                self.queue.get(timeout=max(0.0, timeout))
+                if timeout > 0
+                else self.queue.get_nowait()
+            )
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        except Exception:  # closing twice or after a router loss must not mask the real error
+            pass
+
+
+def encode(obj: Any) -> bytes:
+    # repr-exact floats: JSON from Python round-trips float64 bit for bit.
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode(payload: bytes) -> Any:
+    def reject(token: str) -> float:
+        raise ValueError(f"non-finite number {token}")
+
+    return json.loads(payload, parse_constant=reject)
+
+
+def finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None

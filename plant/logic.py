@@ -1,0 +1,186 @@
+"""The plant role (no I/O): integrates the dynamics and serves sensing segments.
+
+Whenever the input changes, and when the current segment runs out, the plant
+computes the trajectory x(t0 + s), s in [0, h], under the held input and
+sends each sensor a Chebyshev segment of its component (all components for
+the centralized oracle trigger). Sensing is the physical channel: it is never
+impaired. The plant's own state between events is read off the same
+segment, so plant and sensors see one trajectory.
+
+LTI segments are exact: x(t0 + s) = exp(M s) [x; u] with M = [[A, B], [0, 0]],
+and the matrices exp(M s_k) at the node offsets are computed once. Other
+systems are integrated with DOP853 at rtol 1e-12 (its error is checked in the
+tests against a much tighter reference).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+
+from dectrig_net.protocol import Envelope, Out
+from dectrig_net.segments import NODES, Segment, node_offsets
+from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, Vector
+
+TELEMETRY_RATE = 1000.0  # rows per plant second: dense enough for the paper's figures
+
+
+class Propagator:
+    """x over [0, h] from x0 under a constant input u: values at the segment nodes."""
+
+    def __init__(self, system: ControlSystem, h: float) -> None:
+        self.system = system
+        self.h = h
+        self.s = node_offsets(h)
+        self._expm: Matrix | None = None
+        if isinstance(system, LinearSystem):
+            n, m = system.n, system.m
+            aug = np.zeros((n + m, n + m))
+            aug[:n, :n] = system.A
+            aug[:n, n:] = system.B
+            self._expm = np.stack([expm(aug * s)[:n] for s in self.s])  # (NODES, n, n+m)
+
+    def nodes(self, x0: Vector, u: Vector) -> Matrix:
+        """Shape (n, NODES)."""
+        if self._expm is not None:
+            z = np.concatenate([x0, u])
+            return (self._expm @ z).T
+        sol = solve_ivp(
+            lambda _t, x: self.system.f(x, u),
+            (0.0, self.h),
+            x0,
+            method="DOP853",
+            t_eval=self.s,
+            rtol=1e-12,
+            atol=1e-14 * max(1.0, float(np.max(np.abs(x0)))),
+        )
+        if not sol.success:
+            raise RuntimeError(f"plant integration failed: {sol.message}")
+        return sol.y
+
+
+class PlantLogic:
+    name = "plant"
+
+    def __init__(
+        self,
+        system: ControlSystem,
+        *,
+        x0: Vector,
+        xs0: Vector,
+        segment: float,
+        full_state_sensing: bool,
+        telemetry_rate: float = TELEMETRY_RATE,
+    ) -> None:
+        self.system = system
+        self.n = system.n
+        self.x = np.array(x0, dtype=float)
+        # Before t = 0 the controller has applied u = k(x_s(0)).
+        self.u = np.atleast_1d(np.asarray(system.k(np.array(xs0, dtype=float)), dtype=float))
+        self.t = 0.0
+        self.h = segment
+        self.prop = Propagator(system, segment)
+        self.full = full_state_sensing
+        self.seg: Segment | None = None
+        self.seg_end = 0.0  # first event: the initial segment at t = 0
+        self.rate = telemetry_rate
+        self._next_row = 0  # index k of the next telemetry row at k / rate
+        self.V0 = float(system.V(self.x))
+        self.V_end = self.V0
+        self.inputs_applied = 0
+        self.segments_sent = 0
+        self.telemetry_rows = 0
+
+    def next_time(self) -> float:
+        return self.seg_end
+
+    def halted(self) -> str | None:
+        return None
+
+    def step(self, t: float, inbox: list[Envelope]) -> list[Out]:
+        out: list[Out] = []
+        new_u = None
+        for env in inbox:
+            if env.kind == "u":
+                u = np.asarray(env.body["u"], dtype=float)
+                if u.shape == self.u.shape:
+                    new_u = u
+                    self.inputs_applied += 1
+        if new_u is None and t < self.seg_end:
+            return out
+        out.extend(self._advance(t))
+        if new_u is not None:
+            self.u = new_u
+        out.extend(self._new_segment(t))
+        return out
+
+    def finish(self, t_end: float) -> list[Out]:
+        out = self._advance(t_end, include_end=True)
+        self.V_end = float(self.system.V(self.x))
+        return out
+
+    def report(self) -> dict[str, Any]:
+        return {
+            "V0": self.V0,
+            "V_end": self.V_end,
+            "x_end": self.x.tolist(),
+            "inputs_applied": self.inputs_applied,
+            "segments_sent": self.segments_sent,
+            "telemetry_rows": self.telemetry_rows,
+        }
+
+    # -- internals -------------------------------------------------------------
+    def _advance(self, t: float, include_end: bool = False) -> list[Out]:
+        """Move the state to time t along the current segment, emitting telemetry."""
+        if self.seg is None or (t <= self.t and not include_end):
+            return []
+        rows = self._telemetry(t, include_end)
+        self.x = self.seg(np.array([t]))[:, 0] if t > self.t else self.x
+        self.t = t
+        return rows
+
+    def _telemetry(self, t: float, include_end: bool) -> list[Out]:
+        assert self.seg is not None
+        k_end = int(np.floor(t * self.rate + 1e-9))
+        ks = np.arange(self._next_row, k_end + 1)
+        ts = ks / self.rate
+        if include_end and (ts.size == 0 or ts[-1] < t):
+            ts = np.append(ts, t)
+        if ts.size == 0:
+            return []
+        self._next_row = k_end + 1
+        xs = self.seg(ts)  # (n, N)
+        V = np.array([self.system.V(x) for x in xs.T])
+        dV = np.array([self.system.dVdx(x) @ self.system.f(x, self.u) for x in xs.T])
+        self.telemetry_rows += ts.size
+        return [
+            Out(
+                "obs",
+                "",
+                {
+                    "kind": "plant",
+                    "t": ts.tolist(),
+                    "x": xs.tolist(),
+                    "V": V.tolist(),
+                    "dV": dV.tolist(),
+                    "u": self.u.tolist(),
+                },
+            )
+        ]
+
+    def _new_segment(self, t: float) -> list[Out]:
+        values = self.prop.nodes(self.x, self.u)
+        self.seg = Segment.from_values(t, self.h, tuple(range(self.n)), values)
+        self.seg_end = t + self.h
+        self.segments_sent += self.n
+        out = []
+        for i in range(self.n):
+            seg = self.seg if self.full else self.seg.component(i)
+            out.append(Out("segment", f"sensor/{i + 1}", seg.to_wire()))
+        return out
+
+
+__all__ = ["NODES", "PlantLogic", "Propagator"]

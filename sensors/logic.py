@@ -1,0 +1,167 @@
+"""The sensor role: the local event trigger of one state component (no I/O).
+
+Sensor i knows only its own sensing segment x_i(t), the value it last sent
+(x_{i,s}) and its parameters (w_i, T_i). With the paper's decentralized
+trigger, eq. (event_trig_dec), it transmits at
+
+    t_{j+1} = min { t >= t_j + T_i : |x_{i,s} - x_i(t)| >= w_i |x_i(t)| }.
+
+The condition is evaluated as the smooth function
+g(t) = (x_{i,s} - x_i(t))^2 - w_i^2 x_i(t)^2 >= 0, whose first root on the
+segment is found by root finding: the instant is exact to about 1e-15 s.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from dectrig_net.protocol import Envelope, Out
+from dectrig_net.segments import Segment, first_crossing
+from dectrig_net.systems import Vector
+
+
+class SensorLogic:
+    def __init__(
+        self,
+        index: int,
+        *,
+        trigger: str,
+        w: float,
+        T: float,
+        held: float,
+        period: float | None = None,
+        max_silence: float | None = None,
+        accumulation_events: int = 100,
+        accumulation_window: float = 1e-6,
+    ) -> None:
+        self.index = index  # 1-based, as in the paper
+        self.name = f"sensor/{index}"
+        self.trigger = trigger
+        self.w = float(w)
+        self.T = float(T)
+        self.held = float(held)  # x_{i,s}: the value the controller holds
+        self.period = period
+        self.max_silence = max_silence
+        self.acc_events = accumulation_events
+        self.acc_window = accumulation_window
+        # t_0 = -T_i lets the sensor transmit at t = 0 if its condition holds.
+        self.t_last = -math.inf if trigger == "periodic" else -self.T
+        self.now = -math.inf
+        self.seg: Segment | None = None
+        self.candidate = math.inf
+        self.times: list[float] = []
+        self.values: list[float] = []
+        self.params_received = 0
+        self._k_next = 0  # periodic: index of the next tick
+        self._halt: str | None = None
+
+    # -- the Role protocol -------------------------------------------------
+    @property
+    def transmission_count(self) -> int:
+        return len(self.times)
+
+    def next_time(self) -> float:
+        return self.candidate
+
+    def halted(self) -> str | None:
+        return self._halt
+
+    def step(self, t: float, inbox: list[Envelope]) -> list[Out]:
+        self.now = t
+        for env in inbox:
+            if env.kind == "segment":
+                self.seg = Segment.from_wire(env.body)
+            elif env.kind == "params":
+                self.w = float(env.body["w"][self.index - 1])
+                self.T = float(env.body["T"][self.index - 1])
+                self.params_received += 1
+        self._recompute()
+        out: list[Out] = []
+        if self.candidate <= t and self.seg is not None and self._halt is None:
+            out.extend(self._transmit(t))
+            self._recompute()
+        return out
+
+    def finish(self, t_end: float) -> list[Out]:
+        return []
+
+    def report(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "times": list(self.times),
+            "w": self.w,
+            "T": self.T,
+            "params_received": self.params_received,
+        }
+
+    # -- trigger -------------------------------------------------------------
+    def _x(self, ts: Vector) -> Vector:
+        assert self.seg is not None
+        k = self.seg.comps.index(self.index - 1)
+        return self.seg(ts)[k]
+
+    def _transmit(self, t: float) -> list[Out]:
+        value = float(self._x(np.array([t]))[0])
+        self.held, self.t_last = value, t
+        self.times.append(t)
+        self.values.append(value)
+        if self.trigger == "periodic":
+            self._k_next += 1
+        n = self.acc_events
+        if len(self.times) >= n and self.times[-1] - self.times[-n] < self.acc_window:
+            self._halt = (
+                f"sensor {self.index}: {n} transmissions within "
+                f"{self.times[-1] - self.times[-n]:.3g} s ending at t = {t:.9f} s; the trigger "
+                "without dwell time accumulates events (Remark 1), run stopped"
+            )
+        return [
+            Out("tx", "controller", {"index": self.index, "value": value, "t": t}),
+            Out("obs", "", {"kind": "tx", "sensor": self.index, "t": t, "value": value}),
+        ]
+
+    def _recompute(self) -> None:
+        self.candidate = self._candidate()
+
+    def _candidate(self) -> float:
+        if self.seg is None or self._halt is not None:
+            return math.inf
+        if self.trigger == "periodic":
+            assert self.period is not None
+            tick = self._k_next * self.period
+            while tick < self.now:  # only after a late start (real time)
+                self._k_next += 1
+                tick = self._k_next * self.period
+            return tick
+        if self.trigger == "decentralized":
+            start = max(self.now, self.seg.t0, self.t_last + self.T)
+        else:  # centralized and no-dwell: the condition alone, right after a transmission
+            start = max(self.now, self.seg.t0, self.t_last)
+            if start <= self.t_last:
+                start = math.nextafter(self.t_last, math.inf)
+        cand = self._first_crossing(start)
+        if self.max_silence is not None:
+            cand = min(cand, max(self.now, self.t_last + self.max_silence))
+        return cand
+
+    def _first_crossing(self, start: float) -> float:
+        seg = self.seg
+        assert seg is not None
+        held, w2, i = self.held, self.w * self.w, self.index - 1
+        if self.trigger == "centralized":
+            k = seg.comps.index(i)
+
+            def g(ts: Vector) -> Vector:
+                x = seg(ts)
+                return (held - x[k]) ** 2 - w2 * np.sum(x * x, axis=0)
+        else:
+
+            def g(ts: Vector) -> Vector:
+                xi = self._x(ts)
+                return (held - xi) ** 2 - w2 * xi * xi
+
+        end = seg.t1 if start <= seg.t1 else start  # late in real time: test the present
+        root = first_crossing(g, start, end)
+        return math.inf if root is None else root
