@@ -323,6 +323,61 @@ def supervise(
     _emit(summary, as_json)
 
 
+@app.command()
+def logger(
+    scenario: ScenarioArg,
+    connect: ConnectOpt,
+    run_id: RunIdOpt,
+    seed: SeedOpt = None,
+    duration: DurationOpt = None,
+    record: Annotated[Path | None, typer.Option(help="Recording file (.rrd)")] = None,
+    serve: Annotated[bool, typer.Option("--serve", help="Serve live (gRPC, 127.0.0.1)")] = False,
+) -> None:
+    """The Rerun logger process: subscribes to the run's telemetry and records or serves it."""
+    from viz.logger import run_logger
+
+    from dectrig_net.transport import TransportError, check_endpoint, check_run_id
+
+    try:
+        check_endpoint(connect)
+        check_run_id(run_id)
+    except TransportError as exc:
+        raise fail(str(exc)) from None
+    setup = _setup(scenario, seed, duration)
+    raise typer.Exit(run_logger(setup, connect, run_id, record=record, serve=serve))
+
+
+@app.command()
+def inspect(
+    recording: Annotated[Path, typer.Argument(help="A .rrd recording of a run")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Recompute a run's summary from its recording alone."""
+    from viz.inspect import RecordingError, inspect_recording
+
+    try:
+        summary = inspect_recording(recording)
+    except RecordingError as exc:
+        raise fail(str(exc)) from None
+    _emit(summary, as_json)
+
+
+@app.command()
+def report(
+    recording: Annotated[Path, typer.Argument(help="A .rrd recording of a run")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Directory for the figures")],
+) -> None:
+    """PNG figures of a recording, after the paper's Fig. 1-3 (needs the 'report' extra)."""
+    from viz.inspect import RecordingError
+    from viz.report import write_report
+
+    try:
+        for path in write_report(recording, out):
+            typer.echo(str(path))
+    except RecordingError as exc:
+        raise fail(str(exc)) from None
+
+
 def main() -> None:
     try:
         app()

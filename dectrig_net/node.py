@@ -36,6 +36,7 @@ from dectrig_net.transport import Bus, Inbound, decode, finite_or_none
 START_TIMEOUT = 60.0  # a role waits this long for the supervisor's start
 STEP_TIMEOUT = 30.0  # a missing message or answer within one superstep is a fault
 ROLE_WAIT = 15.0  # the supervisor waits this long for every role's liveliness
+LOGGER_WAIT = 60.0  # the logger may still be writing when the roles are done
 
 
 class RunAborted(RuntimeError):
@@ -347,6 +348,7 @@ class Supervisor:
         ]:
             bus.declare(key)
         self.with_logger = False
+        self.logger_report: dict[str, Any] | None = None
         bus.subscribe("report/**")
         bus.subscribe("ctl/halt")
         bus.subscribe("status/**")
@@ -503,6 +505,18 @@ class Supervisor:
                         max(0.0, now - float(o["t"])),
                     )
 
+    def wait_logger(self, timeout: float = LOGGER_WAIT) -> dict[str, Any]:
+        if self.logger_report is not None:
+            return self.logger_report
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.get(0.2)
+            if msg is not None and msg.key.endswith("report/logger"):
+                rep = decode(msg.payload)
+                if isinstance(rep, dict):
+                    return rep
+        raise RunAborted(f"the logger did not finish its recording within {timeout:.0f} s")
+
     def _collect_reports(self, t_end: float) -> dict[str, dict[str, Any]]:
         reports: dict[str, dict[str, Any]] = {}
         deadline = time.monotonic() + STEP_TIMEOUT
@@ -521,6 +535,8 @@ class Supervisor:
                     continue
                 if role in self.names and isinstance(rep, dict):
                     reports[role] = rep
+                elif role == "logger" and isinstance(rep, dict):
+                    self.logger_report = rep
             elif msg.key == "@alive":
                 self._presence(msg, t_end)
         return reports
