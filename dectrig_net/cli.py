@@ -140,7 +140,10 @@ def simulate(
     from dectrig_net.engine import simulate as run_sim
 
     setup = _setup(scenario, seed, duration, set_)
-    _emit(run_sim(setup), as_json)
+    summary = run_sim(setup)
+    _emit(summary, as_json)
+    if summary.get("stopped"):
+        raise typer.Exit(1)
 
 
 def _progress_printer(enabled: bool) -> Any:

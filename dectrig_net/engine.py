@@ -66,7 +66,7 @@ def summarize(
         links.setdefault(name, {}).update(extra_stats)
     return build_summary(
         scenario=setup.scenario.name,
-        duration=end_time,
+        duration=setup.duration,
         trigger=setup.scenario.run.trigger,
         seed=setup.seed,
         clock=clock,
@@ -75,7 +75,7 @@ def summarize(
         sensors=sensors,
         links=links,
         updates_enabled=setup.scenario.controller.updates,
-        stopped=stopped,
+        stopped=None if stopped is None else {"reason": stopped, "time": end_time},
         coordination=coordination,
         malformed=malformed,
         wall_time=wall_time,

@@ -44,7 +44,7 @@ def build_summary(
     sensors: list[dict[str, Any]],
     links: dict[str, dict[str, Any]],
     updates_enabled: bool,
-    stopped: str | None = None,
+    stopped: dict[str, Any] | None = None,
     coordination: dict[str, Any] | None = None,
     malformed: dict[str, int] | None = None,
     wall_time: float | None = None,
@@ -124,5 +124,6 @@ def format_human(s: dict[str, Any]) -> str:
     if s.get("wall_time") is not None:
         lines.append(f"wall time {s['wall_time']:.2f} s")
     if s.get("stopped"):
-        lines.append(f"\nSTOPPED EARLY: {s['stopped']}")
+        lines.append(f"\nSTOPPED EARLY at t = {s['stopped']['time']:.9f} s: "
+                     f"{s['stopped']['reason']}")
     return "\n".join(lines)

@@ -1,0 +1,88 @@
+"""The command line as users meet it: bad input is one line and exit code 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from conftest import dectrig, dectrig_json
+
+from dectrig_net.scenario import builtin_text
+
+GOOD = builtin_text("batch-reactor")
+
+
+def _broken(tmp_path: Path, text: str) -> str:
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return str(p)
+
+
+BROKEN = {
+    "missing key": ("sigma = 0.95\n", "", "design.sigma"),
+    "unknown key": ("duration = 10.0", "duration = 10.0\ndurtion = 3", "run.durtion"),
+    "wrong shape": ("x0 = [4.0, 7.0, -4.0, 3.0]", "x0 = [4.0, 7.0, -4.0]", "initial"),
+    "nan": ("sigma = 0.95", "sigma = nan", "design.sigma"),
+    "theta sum": (
+        "theta = [0.6, 0.17, 0.08, 0.15]",
+        "theta = [0.6, 0.3, 0.08, 0.15]",
+        "design.theta",
+    ),
+    "sigma range": ("sigma = 0.95", "sigma = 1.5", "design.sigma"),
+    "trigger": ('trigger = "decentralized"', 'trigger = "sometimes"', "run.trigger"),
+    "non-Hurwitz": (
+        "[0.1006, -0.2469, -0.0952, -0.2447]",
+        "[-0.1006, 0.2469, 0.0952, 0.2447]",
+        "system.K",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+@pytest.mark.parametrize("command", ["simulate", "design", "run"])
+def test_bad_scenarios_exit_2_with_one_line(tmp_path: Path, case: str, command: str) -> None:
+    old, new, key = BROKEN[case]
+    assert old in GOOD, case
+    text = GOOD.replace(old, new, 1)
+    proc = dectrig(command, _broken(tmp_path, text), timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert key in lines[0], lines[0]
+    assert proc.stdout == ""
+
+
+def test_unreadable_file_and_bad_options() -> None:
+    proc = dectrig("simulate", "/nonexistent/s.toml")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    proc = dectrig("run", "batch-reactor", "--clock", "sundial")
+    assert proc.returncode == 2 and "--clock" in proc.stderr
+    proc = dectrig("simulate", "batch-reactor", "--duration", "-1")
+    assert proc.returncode == 2 and "--duration" in proc.stderr
+
+
+def test_show_prints_a_scenario_that_loads_back(tmp_path: Path) -> None:
+    text = dectrig("show", "nonlinear-updates", check=True).stdout
+    copy = tmp_path / "copy.toml"
+    copy.write_text(text)
+    assert dectrig("show", str(copy), check=True).stdout == text
+
+
+def test_scenarios_and_design_json() -> None:
+    listing = dectrig("scenarios", check=True).stdout
+    for name in ("batch-reactor", "nonlinear", "nonlinear-updates"):
+        assert name in listing
+    d = dectrig_json("design", "batch-reactor")
+    assert [round(1e3 * t, 1) for t in d["T"]] == [11.0, 15.4, 12.6, 19.9]
+
+
+def test_simulate_json_schema() -> None:
+    s = dectrig_json("simulate", "batch-reactor", "--duration", "1")
+    for key in ("scenario", "duration", "trigger", "V0", "V_end", "controller_updates", "sensors"):
+        assert key in s
+    e = s["sensors"][0]
+    for key in ("index", "w", "T", "transmissions", "min_interval", "mean_interval", "times"):
+        assert key in e
+    assert e["index"] == 1 and e["transmissions"] == len(e["times"])
+    u = dectrig_json("simulate", "nonlinear-updates", "--duration", "2")
+    assert u["updates"] and {"time", "w", "T", "V_s"} <= set(u["updates"][0])
