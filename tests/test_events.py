@@ -48,7 +48,9 @@ def _exact_first_events(setup, count: int) -> list[tuple[float, int]]:
         for i in range(n):
             start = max(t, t_last[i] + d.T[i])
 
-            def g(s: float, i: int = i) -> float:
+            def g(
+                s: float, i: int = i, x: np.ndarray = x, u: np.ndarray = u, t: float = t
+            ) -> float:
                 y = state(x, u, s - t)[i]
                 return (xs[i] - y) ** 2 - (d.w[i] * y) ** 2
 

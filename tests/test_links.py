@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -15,19 +16,18 @@ def test_same_seed_same_decisions_and_independent_streams() -> None:
     spec = LinkSpec(
         latency=0.002, jitter=Jitter("uniform", 0.0, 0.001), loss=Loss("bernoulli", 0.2)
     )
-    a = [Link("x", spec, 7).transmit(0.0) for _ in range(1)]
     l1, l2, l3 = Link("x", spec, 7), Link("x", spec, 7), Link("y", spec, 7)
     d1 = [l1.transmit(i * 0.01) for i in range(500)]
     d2 = [l2.transmit(i * 0.01) for i in range(500)]
     d3 = [l3.transmit(i * 0.01) for i in range(500)]
-    assert d1 == d2 and d1 != d3 and a
+    assert d1 == d2 and d1 != d3
 
 
 def test_fifo_and_latency_bounds() -> None:
     spec = LinkSpec(latency=0.002, jitter=Jitter("normal", 0.0, 0.003, mean=0.001, std=0.001))
     link = Link("j", spec, 1)
     ds = [link.transmit(i * 1e-4) for i in range(2000)]
-    assert all(b >= a for a, b in zip(ds, ds[1:]))  # never reordered
+    assert all(b >= a for a, b in itertools.pairwise(ds))  # never reordered
     lat = np.array(ds) - np.arange(2000) * 1e-4
     assert lat.min() >= 0.002 - 1e-12
 
