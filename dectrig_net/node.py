@@ -245,6 +245,7 @@ class RoleNode:
             due = min(self.runner.role.next_time(), self.runner.pending_min())
             if now >= duration:
                 self._finish(duration)
+                self._linger()
                 return
             if due <= now:
                 sent, obs, done = self.runner.step(now)
@@ -282,6 +283,16 @@ class RoleNode:
                         "lag": max(0.0, (time.time() - wall0) * speed - now),
                     },
                 )
+
+    def _linger(self, timeout: float = 10.0) -> None:
+        """Stay connected until the supervisor ends the run, so that leaving is not
+        mistaken for a crash (real time: each role reaches the end on its own)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.get(0.1)
+            if msg is not None and (msg.key.endswith(("ctl/finish", "ctl/abort"))
+                                    or msg.payload.startswith(b"DELETE")):
+                return
 
     def _supervisor_presence(self, msg: Inbound) -> None:
         if msg.payload.startswith(b"DELETE"):
@@ -349,6 +360,7 @@ class Supervisor:
             bus.declare(key)
         self.with_logger = False
         self.logger_report: dict[str, Any] | None = None
+        self.reports: dict[str, dict[str, Any]] = {}
         bus.subscribe("report/**")
         bus.subscribe("ctl/halt")
         bus.subscribe("status/**")
@@ -490,10 +502,13 @@ class Supervisor:
                 continue
             if msg.key == "@alive":
                 self._presence(msg, now)
-                self._check_lost(now)
+                if now < duration:
+                    self._check_lost(now)
             elif msg.key.endswith("ctl/halt"):
                 o = decode(msg.payload)
                 return float(o["t"]), str(o["reason"])
+            elif "report/" in msg.key:
+                self._take_report(msg)
             elif "status/" in msg.key and self.progress is not None:
                 o = decode(msg.payload)
                 role = msg.key.split("status/", 1)[1]
@@ -517,29 +532,33 @@ class Supervisor:
                     return rep
         raise RunAborted(f"the logger did not finish its recording within {timeout:.0f} s")
 
+    def _take_report(self, msg: Inbound) -> None:
+        role = msg.key.split("report/", 1)[1]
+        try:
+            rep = decode(msg.payload)
+        except ValueError:
+            return
+        if not isinstance(rep, dict):
+            return
+        if role in self.names:
+            self.reports[role] = rep
+        elif role == "logger":
+            self.logger_report = rep
+
     def _collect_reports(self, t_end: float) -> dict[str, dict[str, Any]]:
-        reports: dict[str, dict[str, Any]] = {}
         deadline = time.monotonic() + STEP_TIMEOUT
-        while set(self.names) - set(reports):
+        while set(self.names) - set(self.reports):
             msg = self.bus.get(max(0.0, min(0.5, deadline - time.monotonic())))
             if msg is None:
                 if time.monotonic() > deadline:
-                    missing = ", ".join(sorted(set(self.names) - set(reports)))
+                    missing = ", ".join(sorted(set(self.names) - set(self.reports)))
                     raise RunAborted(f"no final report from: {missing}")
                 continue
             if "report/" in msg.key:
-                role = msg.key.split("report/", 1)[1]
-                try:
-                    rep = decode(msg.payload)
-                except ValueError:
-                    continue
-                if role in self.names and isinstance(rep, dict):
-                    reports[role] = rep
-                elif role == "logger" and isinstance(rep, dict):
-                    self.logger_report = rep
+                self._take_report(msg)
             elif msg.key == "@alive":
                 self._presence(msg, t_end)
-        return reports
+        return self.reports
 
 
 def supervise(
