@@ -1,0 +1,51 @@
+"""The default layout stored in every recording: the panels of the paper's figures.
+
+Left column, as in Fig. 1-3: (a) V(x(t)), (b) dV/dt, (c) inter-transmission
+times per sensor, (d) their cumulative distribution D(T, t). Right column:
+state x_i with the held x_s,i, the event raster, the parameters (w_i, T_i,
+V_s), the network, and the run's metadata.
+"""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+from viz import schema
+
+
+def default_blueprint(n: int, updates: bool) -> rrb.Blueprint:
+    linked = rrb.TimeAxis(link="LinkToGlobal")
+
+    def ts(name: str, origin: str, contents: list[str] | None = None) -> rrb.TimeSeriesView:
+        kwargs = {} if contents is None else {"contents": contents}
+        return rrb.TimeSeriesView(name=name, origin=origin, axis_x=linked, **kwargs)
+
+    left = rrb.Vertical(
+        ts("(a) V(x(t))", schema.V),
+        ts("(b) dV/dt", schema.DV),
+        ts("(c) inter-transmission times", schema.SENSORS, ["+ /sensors/*/interval"]),
+        rrb.Spatial2DView(name="(d) D(T, t): distribution of inter-transmission times",
+                          origin=schema.CDF_ROOT),
+    )
+    params = rrb.Horizontal(
+        ts("w_i", schema.PARAMS_W),
+        ts("T_i", schema.PARAMS_T),
+        ts("V_s", schema.PARAMS_V_S),
+    )
+    right = rrb.Vertical(
+        ts("state x_i and held x_s,i", "/state"),
+        ts("transmissions (event raster)", schema.SENSORS, ["+ /sensors/*/tx"]),
+        params,
+        ts("network: applied latency and drops", schema.NETWORK),
+        rrb.Tabs(
+            rrb.TextDocumentView(name="run", origin=schema.META),
+            rrb.TextDocumentView(name="result", origin=schema.RESULT),
+        ),
+        # Parameters only move with updates on; otherwise they get less room.
+        row_shares=[3, 2, 2 if updates else 1, 2, 2],
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[3, 2]),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=False,
+    )

@@ -1,0 +1,260 @@
+"""The Rerun logger process: ``dectrig logger``.
+
+It subscribes to the run's ``telemetry/**``, ``report/**`` and ``ctl/*``
+keys. The zenoh callbacks only enqueue (the :class:`Bus` does that): a slow
+logger must never stall the plant or the sensors, so all decoding and logging
+happens here on the main thread, in batches (``send_columns``).
+
+The run is complete when every role's final report has arrived *and* the
+observations received equal the sum of the roles' ``obs_sent`` (reports and
+telemetry travel on different keys and may overtake each other). The
+recording is then finalised (flushed, footer written) and only after that is
+``report/logger`` published, so a supervisor that has the report knows the
+file is whole. The recording is finalised on every other way out too:
+``ctl/abort``, the supervisor's token vanishing, SIGTERM/SIGINT, an error.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from dectrig_net.node import install_signal_handlers
+from dectrig_net.roles import Setup, role_names
+from dectrig_net.transport import Bus, Inbound, decode
+from viz.blueprint import default_blueprint
+from viz.recorder import Recorder, metadata
+from viz.sinks import new_recording, open_sinks
+
+START_TIMEOUT = 60.0  # from the logger's start to the supervisor's ctl/start
+IDLE_TIMEOUT = 60.0  # a running run that sends nothing for this long is given up
+COMPLETE_WAIT = 10.0  # after ctl/finish: how long to wait for missing reports/observations
+FLUSH_EVERY = 0.2  # wall seconds between send_columns batches (live viewers see this lag)
+FLUSH_ROWS = 50_000  # ... or sooner when this many rows wait
+CDF_EVERY = 1.0  # wall seconds between redraws of the D(T, t) panel during the run
+
+
+class LoggerNode:
+    def __init__(
+        self,
+        setup: Setup,
+        bus: Bus,
+        run_id: str,
+        *,
+        record: Path | None,
+        serve: bool,
+        port: int | None = None,
+    ) -> None:
+        self.setup = setup
+        self.bus = bus
+        self.run_id = run_id
+        self.record = None if record is None else Path(record).absolute()
+        self.names = role_names(setup.n)
+        self.recorder = Recorder(setup)
+        self.meta = metadata(setup, run_id)
+        self.rec = new_recording(run_id)
+        # Sinks before the token: the supervisor must not start a run we cannot record.
+        open_sinks(
+            self.rec,
+            record=self.record,
+            serve=serve,
+            blueprint=default_blueprint(setup.n, bool(setup.scenario.controller.updates)),
+            port=port,
+        )
+        self.recorder.log_static(self.rec, self.meta)
+        self.reports: dict[str, dict[str, Any]] = {}
+        self.clock: str | None = None
+        self.t_end: float | None = None
+        self.stopped: str | None = None
+        self.started = False
+        self.finalised = False
+        self.malformed = 0
+        for key in ("ctl/*", "telemetry/**", "report/**"):
+            bus.subscribe(key)
+        for key in ("ctl/ready", "report/logger"):
+            bus.declare(key)
+        bus.watch_liveliness("alive/supervisor")
+        bus.token("alive/logger")
+
+    # -- the loop ------------------------------------------------------------
+    def expected(self) -> int | None:
+        """Observations the roles say they sent, once every report is in."""
+        if set(self.names) - set(self.reports):
+            return None
+        return sum(int(r.get("obs_sent", 0)) for r in self.reports.values())
+
+    def complete(self) -> bool:
+        exp = self.expected()
+        return exp is not None and self.recorder.observations >= exp
+
+    def serve(self) -> int:
+        """Record until the run is complete (0) or ends otherwise (1); always finalise."""
+        t0 = time.monotonic()
+        last_msg = last_flush = last_cdf = t0
+        finish_at: float | None = None
+        while True:
+            now = time.monotonic()
+            if not self.started and now - t0 > START_TIMEOUT:
+                return self.finalise(f"no start from the supervisor within {START_TIMEOUT:.0f} s")
+            if self.started and now - last_msg > IDLE_TIMEOUT:
+                return self.finalise(f"nothing received for {IDLE_TIMEOUT:.0f} s")
+            if finish_at is not None and now - finish_at > COMPLETE_WAIT:
+                return self.finalise(
+                    f"incomplete after {COMPLETE_WAIT:.0f} s: reports from "
+                    f"{sorted(self.reports)}, observations {self.recorder.observations} "
+                    f"of {self.expected()}"
+                )
+            msg = self.bus.get(0.05)
+            # Drain everything that is queued before doing slower work.
+            while msg is not None:
+                last_msg = time.monotonic()
+                outcome = self.handle(msg)
+                if outcome is not None:
+                    return self.finalise(outcome)
+                if self.t_end is not None and finish_at is None:
+                    finish_at = time.monotonic()
+                if self.complete() and self.t_end is not None:
+                    return self.finalise(None)
+                if self.recorder.pending_rows() > FLUSH_ROWS:
+                    break
+                msg = self.bus.get(0)
+            if self.complete() and self.t_end is not None:
+                return self.finalise(None)
+            now = time.monotonic()
+            if now - last_flush > FLUSH_EVERY or self.recorder.pending_rows() > FLUSH_ROWS:
+                last_flush = now
+                self.recorder.flush(self.rec)
+            if self.recorder.cdf_dirty and now - last_cdf > CDF_EVERY:
+                last_cdf = now
+                self.recorder.log_cdf(self.rec, self.recorder.t_max)
+
+    def handle(self, msg: Inbound) -> str | None:
+        """Process one message; a string ends the recording early (the reason)."""
+        key = msg.key
+        if key == "@alive":
+            if msg.payload.startswith(b"DELETE"):
+                return "the supervisor is gone (launcher stopped or router lost)"
+            return None
+        try:
+            o = decode(msg.payload)
+        except ValueError:
+            self.malformed += 1
+            return None
+        if not isinstance(o, dict):
+            self.malformed += 1
+            return None
+        if "/telemetry/" in f"/{key}":
+            for body in o.get("obs", []):
+                try:
+                    self.recorder.add(body)
+                except (KeyError, TypeError, ValueError, IndexError):
+                    self.malformed += 1  # counted as received: it was sent
+        elif "report/" in key:
+            role = key.split("report/", 1)[1]
+            if role in self.names:
+                self.reports[role] = o
+        elif key.endswith("ctl/prepare"):
+            if self.bus.matched("ctl/ready"):
+                self.bus.publish("ctl/ready", {"role": "logger"})
+        elif key.endswith("ctl/start"):
+            self.started = True
+            self.clock = str(o.get("clock", "virtual"))
+            self.meta["clock"] = self.clock
+            self.recorder.log_meta(self.rec, self.meta)
+        elif key.endswith("ctl/finish"):
+            self.t_end = float(o["t_end"])
+            if o.get("stopped") and self.stopped is None:
+                self.stopped = str(o["stopped"])
+        elif key.endswith("ctl/halt"):
+            self.stopped = self.stopped or str(o.get("reason"))
+        elif key.endswith("ctl/abort"):
+            return "aborted by the supervisor"
+        return None
+
+    # -- the end -------------------------------------------------------------
+    def finalise(self, problem: str | None) -> int:
+        """Flush, write the result and the footer, then report. Safe to call twice."""
+        if self.finalised:
+            return 0 if problem is None else 1
+        self.finalised = True
+        # A second Ctrl-C or the launcher's SIGTERM must not cut the footer in half.
+        old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            t_end = self.t_end if self.t_end is not None else self.recorder.t_max
+            self.recorder.end(t_end)
+            self.recorder.flush(self.rec)
+            self.recorder.log_cdf(self.rec, t_end)
+            result = {
+                "complete": problem is None,
+                "problem": problem,
+                "clock": self.clock,
+                "t_end": self.t_end,
+                "stopped": self.stopped,
+                "observations": self.recorder.observations,
+                "expected": self.expected(),
+                "rows": self.recorder.rows,
+                "malformed_telemetry": self.malformed,
+                # Times are in the transmission rows already; keep the rest for inspect.
+                "reports": {
+                    k: {f: v for f, v in r.items() if f != "times"}
+                    for k, r in self.reports.items()
+                },
+            }
+            self.recorder.log_result(self.rec, result)
+            self.rec.flush()
+            self.rec.disconnect()  # writes the footer
+            if problem is not None:
+                print(f"dectrig logger: warning: {problem}; recording finalised", file=sys.stderr)
+            report = {
+                "path": None if self.record is None else str(self.record),
+                "rows": self.recorder.rows,
+                "observations": self.recorder.observations,
+                "expected": self.expected(),
+                "complete": problem is None,
+            }
+            if problem is not None:
+                report["problem"] = problem
+            try:
+                self.bus.publish("report/logger", report)
+            except Exception:  # the router may be gone already: the file is what matters
+                pass
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        return 0 if problem is None else 1
+
+
+def run_logger(
+    setup: Setup,
+    connect: str,
+    run_id: str,
+    *,
+    record: Path | None = None,
+    serve: bool = False,
+    port: int | None = None,
+) -> int:
+    """Entry point of ``dectrig logger``: the exit code."""
+    install_signal_handlers()
+    if record is None and not serve:
+        print("dectrig logger: needs --record PATH or --serve", file=sys.stderr)
+        return 2
+    bus = Bus(connect, run_id)
+    node: LoggerNode | None = None
+    try:
+        node = LoggerNode(setup, bus, run_id, record=record, serve=serve, port=port)
+        code = node.serve()
+        time.sleep(0.05)  # let report/logger leave before the session closes
+        return code
+    except SystemExit as exc:
+        if node is not None:
+            node.finalise(f"stopped by signal (exit {exc.code})")
+        return 1
+    except Exception as exc:
+        if node is not None:
+            node.finalise(f"logger error: {exc!r}")
+        raise
+    finally:
+        bus.close()

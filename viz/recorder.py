@@ -1,0 +1,287 @@
+"""Turning a run's observations into Rerun columns (no zenoh here).
+
+The logger process feeds every observation body it receives to
+:meth:`Recorder.add`; rows accumulate per entity and :meth:`Recorder.flush`
+sends each entity's pending rows with one ``send_columns`` call (``rr.log``
+per row is ~30x slower, see the project notes). The same class records an
+in-memory ``simulate`` run, which is how the tests know what a networked run
+must have recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from dectrig_net.roles import Setup, make_runner, role_names
+from dectrig_net.scenario import to_toml
+from viz import cdf, schema
+
+
+@dataclass
+class Pending:
+    """Rows of one entity not yet sent: times, scalar rows and optional extra components."""
+
+    t: list[float] = field(default_factory=list)
+    scalars: list[Any] = field(default_factory=list)
+    extra: dict[str, list[Any]] = field(default_factory=dict)
+
+    def add(self, t: float, value: Any, **extra: Any) -> None:
+        self.t.append(t)
+        self.scalars.append(value)
+        for k, v in extra.items():
+            self.extra.setdefault(k, []).append(v)
+
+
+def link_names(setup: Setup) -> list[str]:
+    """Every emulated link of the run (the summary lists them even when idle)."""
+    names: list[str] = []
+    for role in role_names(setup.n):
+        names += [link.name for link in make_runner(setup, role).links.values()]
+    return sorted(names)
+
+
+def metadata(setup: Setup, run_id: str, clock: str | None = None) -> dict[str, Any]:
+    scn = setup.scenario
+    return {
+        "schema": schema.SCHEMA_VERSION,
+        "run_id": run_id,
+        "scenario": scn.name,
+        "duration": setup.duration,
+        "trigger": scn.run.trigger,
+        "seed": setup.seed,
+        "clock": clock,
+        "n": setup.n,
+        "w": [float(v) for v in setup.design.w],
+        "T": [float(v) for v in setup.sensor_T()],
+        "updates_enabled": bool(scn.controller.updates),
+        "links": link_names(setup),
+        "roles": role_names(setup.n),
+        "design": setup.design.to_dict(),
+        "scenario_toml": to_toml(scn),
+    }
+
+
+def metadata_markdown(meta: dict[str, Any]) -> str:
+    d = meta["design"]
+    rows = "\n".join(
+        f"| {i + 1} | {d['w'][i]:.5f} | {d['W'][i]:.5f} | {1e3 * meta['T'][i]:.3f} |"
+        for i in range(meta["n"])
+    )
+    return (
+        f"# {meta['scenario']}\n\n"
+        f"run `{meta['run_id']}`, trigger **{meta['trigger']}**, seed {meta['seed']}, "
+        f"clock {meta['clock'] or '?'}, duration {meta['duration']} s, "
+        f"updates {'on' if meta['updates_enabled'] else 'off'}, level c = {d['c']}\n\n"
+        f"| i | w_i | W_i | T_i [ms] |\n|---|---|---|---|\n{rows}\n\n"
+        f"## Scenario\n\n```toml\n{meta['scenario_toml']}```\n"
+    )
+
+
+class Recorder:
+    """Accumulates observation rows per entity; counts what it received."""
+
+    def __init__(self, setup: Setup) -> None:
+        self.setup = setup
+        self.n = setup.n
+        self.pending: dict[str, Pending] = {}
+        self.observations = 0  # bodies received (what roles count as obs_sent)
+        self.rows = 0  # rows recorded (a plant body holds many)
+        self.rows_by_entity: dict[str, int] = {}
+        self.tx_times: dict[int, list[float]] = {i: [] for i in range(1, self.n + 1)}
+        self.t_max = 0.0
+        self.params: dict[str, Any] = {
+            "w": [float(v) for v in setup.design.w],
+            "T": [float(v) for v in setup.sensor_T()],
+            "V_s": float(setup.design.c),
+        }
+        self.links_seen: set[str] = set()
+        self.cdf_dirty = False
+
+    # -- static parts --------------------------------------------------------
+    def log_static(self, rec: rr.RecordingStream, meta: dict[str, Any]) -> None:
+        """Styling and metadata, once (static: valid on every timeline)."""
+        names = [f"x_{i}" for i in range(1, self.n + 1)]
+        colors = [schema.color(i) for i in range(1, self.n + 1)]
+        rec.log(schema.V, rr.SeriesLines(names="V(x)", colors=[(31, 31, 31)]), static=True)
+        rec.log(schema.DV, rr.SeriesLines(names="dV/dt", colors=[(178, 34, 34)]), static=True)
+        rec.log(schema.STATE_X, rr.SeriesLines(names=names, colors=colors), static=True)
+        rec.log(
+            schema.STATE_XS,
+            rr.SeriesLines(
+                names=[f"x_s,{i}" for i in range(1, self.n + 1)],
+                colors=colors,
+                widths=[0.8] * self.n,
+                interpolation_mode="StepAfter",
+            ),
+            static=True,
+        )
+        for key, label in ((schema.PARAMS_W, "w"), (schema.PARAMS_T, "T")):
+            rec.log(
+                key,
+                rr.SeriesLines(
+                    names=[f"{label}_{i}" for i in range(1, self.n + 1)],
+                    colors=colors,
+                    interpolation_mode="StepAfter",
+                ),
+                static=True,
+            )
+        rec.log(
+            schema.PARAMS_V_S,
+            rr.SeriesLines(names="V_s", colors=[(31, 31, 31)], interpolation_mode="StepAfter"),
+            static=True,
+        )
+        for i in range(1, self.n + 1):
+            rec.log(
+                schema.sensor_tx(i),
+                rr.SeriesPoints(
+                    names=f"sensor {i}", colors=[schema.color(i)], markers="cross",
+                    marker_sizes=[3.0],
+                ),
+                static=True,
+            )
+            rec.log(
+                schema.sensor_interval(i),
+                rr.SeriesPoints(
+                    names=f"t_(j+1) - t_j, sensor {i}", colors=[schema.color(i)],
+                    markers="circle", marker_sizes=[1.5],
+                ),
+                static=True,
+            )
+        for k, link in enumerate(meta["links"]):
+            c = schema.PALETTE[k % len(schema.PALETTE)]
+            rec.log(
+                schema.link_latency(link),
+                rr.SeriesPoints(names=f"{link} latency", colors=[c], marker_sizes=[1.5]),
+                static=True,
+            )
+            rec.log(
+                schema.link_drop(link),
+                rr.SeriesPoints(
+                    names=f"{link} drop", colors=[c], markers="cross", marker_sizes=[3.0]
+                ),
+                static=True,
+            )
+        self.log_meta(rec, meta)
+        # The parameters in force from the start, so the panel has a line even without updates.
+        self._params_row(0.0)
+
+    def log_meta(self, rec: rr.RecordingStream, meta: dict[str, Any]) -> None:
+        rec.log(
+            schema.META,
+            rr.TextDocument(metadata_markdown(meta), media_type="text/markdown"),
+            rr.AnyValues(**{schema.META_JSON: json.dumps(meta)}),
+            static=True,
+        )
+
+    def log_result(self, rec: rr.RecordingStream, result: dict[str, Any]) -> None:
+        rec.log(
+            schema.RESULT,
+            rr.TextDocument("```json\n" + json.dumps(result, indent=1) + "\n```",
+                            media_type="text/markdown"),
+            rr.AnyValues(**{schema.RESULT_JSON: json.dumps(result)}),
+            static=True,
+        )
+
+    # -- observations --------------------------------------------------------
+    def _row(self, entity: str, t: float, value: Any, **extra: Any) -> None:
+        self.pending.setdefault(entity, Pending()).add(t, value, **extra)
+        self.rows += 1
+        self.rows_by_entity[entity] = self.rows_by_entity.get(entity, 0) + 1
+
+    def _params_row(self, t: float) -> None:
+        self._row(schema.PARAMS_W, t, list(self.params["w"]))
+        self._row(schema.PARAMS_T, t, list(self.params["T"]))
+        self._row(schema.PARAMS_V_S, t, self.params["V_s"])
+
+    def add(self, body: Any) -> None:
+        """One observation body (as a role published it); unknown kinds are counted only."""
+        self.observations += 1
+        if not isinstance(body, dict):
+            return
+        kind = body.get("kind")
+        if kind == "plant":
+            ts = body["t"]
+            xs = np.asarray(body["x"], dtype=float)  # (n, N)
+            # Whole bodies at once: 1 kHz of plant time is the bulk of all rows.
+            for entity, values in ((schema.V, body["V"]), (schema.DV, body["dV"]),
+                                   (schema.STATE_X, list(xs.T))):
+                p = self.pending.setdefault(entity, Pending())
+                p.t.extend(ts)
+                p.scalars.extend(values)
+                self.rows_by_entity[entity] = self.rows_by_entity.get(entity, 0) + len(ts)
+                self.rows += len(ts)
+            if ts:
+                self.t_max = max(self.t_max, float(ts[-1]))
+        elif kind == "tx":
+            i, t = int(body["sensor"]), float(body["t"])
+            times = self.tx_times.setdefault(i, [])
+            self._row(schema.sensor_tx(i), t, float(i), **{schema.EXACT_T: t,
+                                                          schema.TX_VALUE: body["value"]})
+            if times:
+                self._row(schema.sensor_interval(i), t, t - times[-1])
+            times.append(t)
+            self.cdf_dirty = True
+        elif kind == "xs":
+            self._row(schema.STATE_XS, float(body["t"]), [float(v) for v in body["x_s"]])
+        elif kind == "params":
+            t = float(body["t"])
+            self.params = {"w": body["w"], "T": body["T"], "V_s": body["V_s"]}
+            rec = {"time": t, "w": body["w"], "T": body["T"], "V_s": body["V_s"]}
+            self._row(schema.PARAMS_UPDATE, t, None,
+                      **{schema.EXACT_T: t, schema.UPDATE_JSON: json.dumps(rec)})
+            self._params_row(t)
+        elif kind == "latency":
+            self.links_seen.add(str(body["link"]))
+            self._row(schema.link_latency(str(body["link"])), float(body["t"]),
+                      float(body["latency"]))
+        elif kind == "drop":
+            self.links_seen.add(str(body["link"]))
+            self._row(schema.link_drop(str(body["link"])), float(body["t"]), 1.0)
+
+    def end(self, t_end: float) -> None:
+        """Close the step-shaped lines at the end of the run."""
+        self._params_row(t_end)
+
+    # -- output --------------------------------------------------------------
+    def pending_rows(self) -> int:
+        return sum(len(p.t) for p in self.pending.values())
+
+    def flush(self, rec: rr.RecordingStream) -> None:
+        for entity, p in self.pending.items():
+            if not p.t:
+                continue
+            index = [rr.TimeColumn(schema.TIMELINE, duration=np.asarray(p.t, dtype=float))]
+            cols: list[Any] = []
+            if p.scalars[0] is not None:
+                cols += list(rr.Scalars.columns(scalars=np.asarray(p.scalars, dtype=float)))
+            if p.extra:
+                cols += list(rr.AnyValues.columns(**p.extra))
+            rec.send_columns(entity, indexes=index, columns=cols)
+        self.pending = {}
+
+    def log_cdf(self, rec: rr.RecordingStream, t: float) -> None:
+        """The (d) panel D(T, t) from the transmissions so far, at plant time t."""
+        per = {i: cdf.intervals(ts, t) for i, ts in self.tx_times.items()}
+        p = cdf.plot(per)
+        rec.set_time(schema.TIMELINE, duration=t)
+        for i, strip in p.curves.items():
+            rec.log(schema.cdf_line(i), rr.LineStrips2D([strip], colors=[schema.color(i)],
+                                                        labels=[f"sensor {i}"]))
+        rec.log(schema.CDF_AXES, rr.LineStrips2D(p.frame, colors=[(90, 90, 90)]))
+        rec.log(
+            schema.CDF_TICKS,
+            rr.Points2D(p.tick_positions, labels=p.tick_labels, radii=[0.01],
+                        colors=[(90, 90, 90)], show_labels=True),
+        )
+        rec.reset_time()
+        self.cdf_dirty = False
+
+
+def finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None

@@ -1,0 +1,93 @@
+"""Where a run's recording goes: a file, a live gRPC server on loopback, or both."""
+
+from __future__ import annotations
+
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rerun as rr
+
+from viz.schema import APP_ID
+
+RUNS_DIR = Path("runs")
+# The live server keeps at most this much for viewers that connect late.
+SERVER_MEMORY_LIMIT = "256MiB"
+
+
+def default_record_path(scenario_name: str, runs_dir: Path = RUNS_DIR) -> Path:
+    """``runs/<scenario>-<YYYYmmdd-HHMMSS>.rrd`` (directory created, never an existing file)."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in scenario_name) or "run"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = runs_dir / f"{safe}-{stamp}.rrd"
+    k = 2
+    while path.exists():  # two runs in the same second must not overwrite each other
+        path = runs_dir / f"{safe}-{stamp}-{k}.rrd"
+        k += 1
+    return path
+
+
+def logger_cli_args(record: Path | None, serve: bool) -> list[str]:
+    """The argv tail of ``dectrig logger`` for these sinks."""
+    args: list[str] = []
+    if record is not None:
+        # Absolute, so the logger process writes where the user meant whatever its cwd.
+        args += ["--record", str(Path(record).absolute())]
+    if serve:
+        args.append("--serve")
+    return args
+
+
+def free_loopback_port() -> int:
+    """A TCP port free on 127.0.0.1 right now (GrpcServerSink cannot report an OS-chosen one)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Sinks:
+    record: Path | None
+    url: str | None  # the live server's URL, if serving
+
+
+def open_sinks(
+    rec: rr.RecordingStream,
+    *,
+    record: Path | None,
+    serve: bool,
+    blueprint: Any,
+    port: int | None = None,
+) -> Sinks:
+    """Attach the file and/or server sinks to ``rec``; the blueprint goes into each."""
+    sinks: list[Any] = []
+    if record is not None:
+        record = Path(record)
+        record.parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(record)))
+    url = None
+    if serve:
+        port = port or free_loopback_port()
+        # bind_ip defaults to 0.0.0.0 in the SDK: a testbed must not be reachable from outside.
+        sinks.append(
+            rr.GrpcServerSink(
+                bind_ip="127.0.0.1", port=port, server_memory_limit=SERVER_MEMORY_LIMIT
+            )
+        )
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+    if not sinks:
+        raise ValueError("the logger needs --record PATH or --serve (or both)")
+    rec.set_sinks(*sinks, default_blueprint=blueprint)
+    if url is not None:
+        print(f"dectrig logger: serving the run live on 127.0.0.1:{port}", file=sys.stderr)
+        print(f"open with: rerun --connect {url}", file=sys.stderr)
+    return Sinks(record, url)
+
+
+def new_recording(run_id: str) -> rr.RecordingStream:
+    """A recording stream of its own (not the global one), id = the run id."""
+    return rr.RecordingStream(APP_ID, recording_id=run_id)
