@@ -24,7 +24,7 @@ from typing import Any
 
 from dectrig_net.node import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
-from dectrig_net.transport import Bus, Inbound, decode
+from dectrig_net.transport import Bus, Inbound, decode, run_key
 from viz.blueprint import default_blueprint
 from viz.recorder import Recorder, metadata
 from viz.sinks import new_recording, open_sinks
@@ -72,6 +72,9 @@ class LoggerNode:
         self.started = False
         self.finalised = False
         self.malformed = 0
+        # The run's key (from the launcher's environment): control messages and reports
+        # carry it, so a foreign publisher in the namespace cannot end or fake the run.
+        self.key = run_key()
         for key in ("ctl/*", "telemetry/**", "report/**"):
             bus.subscribe(key)
         for key in ("ctl/ready", "report/logger"):
@@ -146,7 +149,11 @@ class LoggerNode:
         if not isinstance(o, dict):
             self.malformed += 1
             return None
-        if "/telemetry/" in f"/{key}":
+        is_telemetry = "/telemetry/" in f"/{key}"
+        if not is_telemetry and o.get("k") != self.key:
+            self.malformed += 1
+            return None
+        if is_telemetry:
             for body in o.get("obs", []):
                 try:
                     self.recorder.add(body)
@@ -158,7 +165,7 @@ class LoggerNode:
                 self.reports[role] = o
         elif key.endswith("ctl/prepare"):
             if self.bus.matched("ctl/ready"):
-                self.bus.publish("ctl/ready", {"role": "logger"})
+                self.bus.publish("ctl/ready", {"role": "logger", "k": self.key})
         elif key.endswith("ctl/start"):
             self.started = True
             self.clock = str(o.get("clock", "virtual"))
@@ -199,7 +206,7 @@ class LoggerNode:
                 "malformed_telemetry": self.malformed,
                 # Times are in the transmission rows already; keep the rest for inspect.
                 "reports": {
-                    k: {f: v for f, v in r.items() if f != "times"}
+                    k: {f: v for f, v in r.items() if f not in ("times", "k")}
                     for k, r in self.reports.items()
                 },
             }

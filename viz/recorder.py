@@ -31,7 +31,7 @@ class Pending:
     scalars: list[Any] = field(default_factory=list)
     extra: dict[str, list[Any]] = field(default_factory=dict)
 
-    def add(self, t: float, value: Any, **extra: Any) -> None:
+    def add(self, t: float, value: Any, /, **extra: Any) -> None:
         self.t.append(t)
         self.scalars.append(value)
         for k, v in extra.items():
@@ -189,8 +189,8 @@ class Recorder:
         )
 
     # -- observations --------------------------------------------------------
-    def _row(self, entity: str, t: float, value: Any, **extra: Any) -> None:
-        self.pending.setdefault(entity, Pending()).add(t, value, **extra)
+    def _row(self, entity: str, t: float, scalar: Any, /, **extra: Any) -> None:
+        self.pending.setdefault(entity, Pending()).add(t, scalar, **extra)
         self.rows += 1
         self.rows_by_entity[entity] = self.rows_by_entity.get(entity, 0) + 1
 

@@ -1,0 +1,260 @@
+"""Reading a recording back: ``dectrig inspect`` and the figures of ``dectrig report``.
+
+The summary is recomputed from the recorded rows alone, in the schema of
+``run --json`` (:mod:`dectrig_net.summary`): transmissions from each
+sensor's ``t_exact`` column (float64, so the instants are exact although the
+timeline is integer nanoseconds), min/mean intervals with the same code as
+the run, V(0) and V(end) from the first and last ``/V`` rows, the updates
+from their JSON rows, link counts and latencies from the network rows. Only
+what a recording cannot know is taken from the role reports logged in it
+(malformed-message counts, measured middleware latency) or left out
+(``coordination`` and ``wall_time`` describe the supervisor, not the run).
+
+Reading uses the SDK's chunk reader (``rerun.chunk.RrdReader``). A file
+without footer (a killed logger) cannot be opened as a store but still
+streams: it is read with a warning.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from dectrig_net.summary import build_summary, sensor_entry
+from viz import schema
+
+RRD_MAGIC = b"RRF2"
+
+
+class RecordingError(Exception):
+    """The file is missing, not a recording, or not a dectrig-net recording."""
+
+
+class FooterWarning(UserWarning):
+    pass
+
+
+@dataclass
+class Column:
+    """One entity's rows on ``sim_time``, sorted by time (stable: arrival order kept)."""
+
+    t_ns: np.ndarray
+    data: dict[str, list[Any]] = field(default_factory=dict)
+
+    def scalars(self) -> np.ndarray:
+        """(rows, k) float array of the Scalars component (k scalars per row)."""
+        rows = self.data.get(schema.SCALARS, [])
+        if not rows:
+            return np.zeros((0, 0))
+        return np.array([r if r is not None else [] for r in rows], dtype=float)
+
+    def values(self, component: str) -> list[Any]:
+        """The first element of each row's ``component`` (None where absent)."""
+        return [None if r is None or len(r) == 0 else r[0] for r in self.data.get(component, [])]
+
+
+@dataclass
+class Recording:
+    path: Path
+    footer: bool
+    static: dict[str, dict[str, Any]]  # entity -> component -> last value (list)
+    temporal: dict[str, Column]
+
+    def meta(self) -> dict[str, Any]:
+        raw = self.static.get(schema.META, {}).get(schema.META_JSON)
+        if not raw:
+            raise RecordingError(f"{self.path}: no dectrig-net metadata (not a run's recording?)")
+        return dict(json.loads(raw[0]))
+
+    def result(self) -> dict[str, Any] | None:
+        raw = self.static.get(schema.RESULT, {}).get(schema.RESULT_JSON)
+        return None if not raw else dict(json.loads(raw[0]))
+
+    def column(self, entity: str) -> Column | None:
+        return self.temporal.get(entity)
+
+    def rows(self, entity: str) -> int:
+        c = self.temporal.get(entity)
+        return 0 if c is None else int(c.t_ns.size)
+
+
+def _check_file(path: Path) -> None:
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file")
+    if not path.is_file():
+        raise RecordingError(f"{path}: not a file")
+    with path.open("rb") as f:
+        head = f.read(4)
+    if head != RRD_MAGIC:
+        raise RecordingError(f"{path}: not a Rerun recording (.rrd)")
+
+
+def _chunks(path: Path) -> tuple[list[Any], bool]:
+    from rerun.chunk import RrdReader
+
+    try:
+        reader = RrdReader(str(path))
+    except Exception as exc:
+        raise RecordingError(f"{path}: cannot read the recording: {exc}") from None
+    footer = True
+    try:
+        reader.store()
+    except Exception:
+        # Only a finalised file has a footer; a killed logger's file still streams.
+        footer = False
+    try:
+        return list(reader.stream()), footer
+    except Exception as exc:
+        raise RecordingError(f"{path}: cannot read the recording: {exc}") from None
+
+
+def _data_columns(rb: pa.RecordBatch) -> list[str]:
+    """Component columns only (not row ids, not the timelines such as log_time)."""
+    out = []
+    for f in rb.schema:
+        kind = (f.metadata or {}).get(b"rerun:kind")
+        if kind == b"data":
+            out.append(f.name)
+    return out
+
+
+def load_recording(path: Path | str, *, warn: bool = True) -> Recording:
+    path = Path(path)
+    _check_file(path)
+    chunks, footer = _chunks(path)
+    if not footer and warn:
+        msg = (
+            f"{path}: the recording has no footer (the logger was killed?); read it as far as "
+            f"it goes (repair with: rerun rrd optimize {path} -o fixed.rrd)"
+        )
+        warnings.warn(msg, FooterWarning, stacklevel=2)
+    static: dict[str, dict[str, Any]] = defaultdict(dict)
+    parts: dict[str, list[pa.RecordBatch]] = defaultdict(list)
+    for ch in chunks:
+        rb = ch.to_record_batch()
+        if ch.is_static:
+            for name in _data_columns(rb):
+                vals = rb.column(name).to_pylist()
+                if vals:
+                    static[ch.entity_path][name] = vals[-1]  # a later static row replaces
+        elif schema.TIMELINE in rb.schema.names:
+            parts[ch.entity_path].append(rb)
+    temporal: dict[str, Column] = {}
+    for entity, batches in parts.items():
+        t_list: list[np.ndarray] = []
+        data: dict[str, list[Any]] = defaultdict(list)
+        names = sorted({n for b in batches for n in _data_columns(b)})
+        for b in batches:
+            t_list.append(b.column(schema.TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False))
+            for n in names:
+                if n in b.schema.names:
+                    data[n].extend(b.column(n).to_pylist())
+                else:
+                    data[n].extend([None] * b.num_rows)
+        t = np.concatenate(t_list) if t_list else np.zeros(0, dtype=np.int64)
+        order = np.argsort(t, kind="stable")
+        temporal[entity] = Column(t[order], {k: [v[j] for j in order] for k, v in data.items()})
+    return Recording(path, footer, dict(static), temporal)
+
+
+def _exact_times(rec: Recording, entity: str) -> list[float]:
+    c = rec.column(entity)
+    if c is None:
+        return []
+    return sorted(float(v) for v in c.values(schema.EXACT_T) if v is not None)
+
+
+def summary_of(rec: Recording) -> dict[str, Any]:
+    """The run summary recomputed from a loaded recording (schema of ``run --json``)."""
+    meta = rec.meta()
+    result = rec.result() or {}
+    reports: dict[str, dict[str, Any]] = result.get("reports") or {}
+    v = rec.column(schema.V)
+    if v is None or v.t_ns.size == 0:
+        raise RecordingError(f"{rec.path}: no V rows: the run recorded nothing")
+    vs = v.scalars()[:, 0]
+    t_end = result.get("t_end")
+    if t_end is None:  # no result (killed logger): the run got as far as its last plant row
+        t_end = float(v.t_ns[-1]) * 1e-9
+    sensors = []
+    for i in range(1, int(meta["n"]) + 1):
+        times = _exact_times(rec, schema.sensor_tx(i))
+        sensors.append(sensor_entry(i, meta["w"][i - 1], meta["T"][i - 1], times, t_end))
+    upd = rec.column(schema.PARAMS_UPDATE)
+    updates: list[dict[str, Any]] = []
+    if upd is not None:
+        pairs = zip(upd.values(schema.EXACT_T), upd.values(schema.UPDATE_JSON), strict=True)
+        updates = [json.loads(u) for _, u in sorted(pairs, key=lambda p: p[0])]
+    links: dict[str, dict[str, Any]] = {}
+    for name in meta["links"]:
+        lat_c = rec.column(schema.link_latency(name))
+        lat = [] if lat_c is None else [float(x) for x in lat_c.scalars()[:, 0]]
+        dropped = rec.rows(schema.link_drop(name))
+        links[name] = {
+            "sent": len(lat) + dropped,
+            "delivered": len(lat),
+            "dropped": dropped,
+            # Summed in sending order, as the link's own statistics are: the same float.
+            "mean_latency": _sum(lat) / len(lat) if lat else 0.0,
+            "max_latency": max([0.0, *lat]),
+        }
+    for rep in reports.values():
+        for name, (mean, mx) in rep.get("transport", {}).items():
+            links.setdefault(name, {}).update({"transport_mean": mean, "transport_max": mx})
+    malformed = None
+    if reports:
+        malformed = {
+            k: int(r.get("rejected", 0)) + int(r.get("malformed", 0)) for k, r in reports.items()
+        }
+    stopped = result.get("stopped")
+    out = build_summary(
+        scenario=meta["scenario"],
+        duration=meta["duration"],
+        trigger=meta["trigger"],
+        seed=meta["seed"],
+        clock=meta.get("clock") or result.get("clock") or "unknown",
+        plant={"V0": float(vs[0]), "V_end": float(vs[-1])},
+        controller={"updates": updates},
+        sensors=sensors,
+        links=links,
+        updates_enabled=bool(meta["updates_enabled"]),
+        stopped=None if not stopped else {"reason": stopped, "time": t_end},
+        malformed=malformed,
+    )
+    out["recording"] = {
+        "path": str(rec.path),
+        "footer": rec.footer,
+        "complete": bool(result.get("complete", False)),
+        # Telemetry rows only: the D(T, t) drawings are derived, not received.
+        "rows": sum(
+            int(c.t_ns.size) for e, c in rec.temporal.items() if not e.startswith(schema.CDF_ROOT)
+        ),
+        "observations": result.get("observations"),
+        "expected": result.get("expected"),
+    }
+    return out
+
+
+def _sum(xs: list[float]) -> float:
+    total = 0.0
+    for x in xs:
+        total += x
+    return total
+
+
+def inspect_recording(path: Path | str) -> dict[str, Any]:
+    """``dectrig inspect``: the summary of a recording (a missing footer only warns)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FooterWarning)
+        rec = load_recording(path)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    return summary_of(rec)
