@@ -1,0 +1,365 @@
+"""Robustness of the networked testbed (issue 5): real processes, real faults.
+
+Every test starts ``dectrig run`` as a user would, finds the run's processes through
+/proc (children of the launcher), injects a fault -- a signal, foreign or broken
+messages, a second run -- and checks what the user sees (exit code, message, summary)
+and that no process of the run is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from conftest import simulated
+
+from dectrig_net.transport import make_config, namespace_for
+
+ROOT = Path(__file__).resolve().parent.parent
+# Fields of a summary that legitimately differ between two runs of the same seed.
+VOLATILE = ("wall_time", "coordination", "malformed", "recording")
+
+
+# --------------------------------------------------------------------------------------
+# the run's processes, seen from outside
+# --------------------------------------------------------------------------------------
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            text = (task / "children").read_text().split()
+            out.extend(int(x) for x in text)
+    except OSError:
+        pass
+    return out
+
+
+def descendants(pid: int) -> list[int]:
+    seen: list[int] = []
+    todo = [pid]
+    for _ in range(1000):  # bounded: a run has a handful of processes
+        if not todo:
+            break
+        for child in _children(todo.pop()):
+            if child not in seen:
+                seen.append(child)
+                todo.append(child)
+    return seen
+
+
+def cmdline(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+    except OSError:
+        return []
+
+
+def start_time(pid: int) -> int | None:
+    """Start time in clock ticks (identifies a process across pid reuse)."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def proc_state(pid: int) -> str | None:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
+
+
+def role_of(argv: list[str]) -> str | None:
+    """The run's name of a process from its command line."""
+    if len(argv) < 4 or argv[1:3] != ["-m", "dectrig_net"]:
+        return None
+    cmd = argv[3]
+    if cmd == "sensor" and "--index" in argv:
+        return f"sensor/{argv[argv.index('--index') + 1]}"
+    return cmd if cmd in ("router", "plant", "controller", "logger") else None
+
+
+def listening_sockets(pids: list[int]) -> list[tuple[int, str, str, int]]:
+    """(pid, table, address, port) of every listening TCP socket (and every bound UDP
+    socket) that belongs to one of ``pids``, read from /proc/net/{tcp,tcp6,udp,udp6}."""
+    inode_pid: dict[str, int] = {}
+    for pid in pids:
+        try:
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                try:
+                    target = os.readlink(fd)
+                except OSError:
+                    continue
+                if target.startswith("socket:["):
+                    inode_pid[target[8:-1]] = pid
+        except OSError:
+            continue
+    found = []
+    for table in ("tcp", "tcp6", "udp", "udp6"):
+        try:
+            lines = Path(f"/proc/net/{table}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            local, state, inode = f[1], f[3], f[9]
+            if inode not in inode_pid:
+                continue
+            if table.startswith("tcp") and state != "0A":  # 0A: LISTEN
+                continue
+            addr_hex, port_hex = local.split(":")
+            found.append((inode_pid[inode], table, _address(addr_hex), int(port_hex, 16)))
+    return found
+
+
+def _address(hexaddr: str) -> str:
+    raw = bytes.fromhex(hexaddr)
+    if len(raw) == 4:
+        return socket.inet_ntop(socket.AF_INET, raw[::-1])
+    # /proc prints an IPv6 address as four host-order 32-bit words
+    words = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
+    return socket.inet_ntop(socket.AF_INET6, words)
+
+
+@dataclass
+class Run:
+    """``dectrig run ...`` as its own process, with its output in files."""
+
+    args: list[str]
+    proc: subprocess.Popen[bytes] = field(init=False)
+    out: Any = field(init=False)
+    err: Any = field(init=False)
+    seen: dict[int, tuple[str, int | None]] = field(default_factory=dict)  # pid -> role, start
+
+    def __post_init__(self) -> None:
+        self.out = tempfile.TemporaryFile()
+        self.err = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "dectrig_net", "run", *self.args],
+            stdin=subprocess.DEVNULL,
+            stdout=self.out,
+            stderr=self.err,
+            cwd=ROOT,
+            start_new_session=True,  # a terminal's signals are for pytest, not for the run
+        )
+
+    def scan(self) -> dict[str, int]:
+        """role -> pid of the run's processes now (and remember them all)."""
+        roles = {}
+        for pid in descendants(self.proc.pid):
+            role = role_of(cmdline(pid))
+            if role is not None:
+                roles[role] = pid
+                self.seen.setdefault(pid, (role, start_time(pid)))
+        return roles
+
+    def wait_processes(self, names: list[str], timeout: float = 60.0) -> dict[str, int]:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            roles = self.scan()
+            if set(names) <= set(roles):
+                return roles
+            assert self.proc.poll() is None, self.stderr()
+            time.sleep(0.05)
+        raise AssertionError(f"processes did not start: {names} vs {self.scan()}")
+
+    def run_id(self) -> str:
+        for pid in self.scan().values():
+            argv = cmdline(pid)
+            if "--run-id" in argv:
+                return argv[argv.index("--run-id") + 1]
+        raise AssertionError("no role process with a run id")
+
+    def router_endpoint(self) -> str:
+        pid = self.scan()["router"]
+        for _ in range(100):
+            socks = [s for s in listening_sockets([pid]) if s[1] == "tcp"]
+            if socks:
+                return f"tcp/127.0.0.1:{socks[0][3]}"
+            time.sleep(0.05)
+        raise AssertionError("the router does not listen")
+
+    def wait(self, timeout: float) -> int:
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+
+    def stdout(self) -> str:
+        self.out.seek(0)
+        return self.out.read().decode(errors="replace")
+
+    def stderr(self) -> str:
+        self.err.seek(0)
+        return self.err.read().decode(errors="replace")
+
+    def summary(self) -> dict[str, Any]:
+        text = self.stdout().strip()
+        assert text, f"no summary; stderr:\n{self.stderr()}"
+        return json.loads(text.splitlines()[-1])
+
+    def kill(self) -> None:
+        """Test clean-up only: stop whatever is left (by pid, never by name)."""
+        for pid, (_role, start) in self.seen.items():
+            if start_time(pid) == start:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+    def assert_no_process_left(self, timeout: float = 5.0) -> None:
+        """Every process of the run is gone (a zombie is gone: it runs no code)."""
+        assert self.seen, "the test never saw the run's processes"
+        deadline = time.monotonic() + timeout
+        left: list[str] = []
+        while time.monotonic() < deadline:
+            left = [
+                f"{role} (pid {pid}, state {proc_state(pid)})"
+                for pid, (role, start) in self.seen.items()
+                if start_time(pid) == start and proc_state(pid) not in (None, "Z", "X")
+            ]
+            if not left and self.proc.poll() is not None:
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"left behind: {left}; launcher rc {self.proc.poll()}")
+
+
+@contextmanager
+def started(*args: str, names: list[str] | None = None) -> Iterator[Run]:
+    run = Run(list(args))
+    try:
+        if names is not None:
+            run.wait_processes(names)
+        yield run
+    finally:
+        run.kill()
+
+
+ROLES4 = ["router", "plant", "controller", "sensor/1", "sensor/2", "sensor/3", "sensor/4"]
+
+
+class Watch:
+    """A zenoh client of our own on the run's router, inside the run's namespace."""
+
+    def __init__(self, endpoint: str, run_id: str) -> None:
+        self.session = zenoh.open(
+            make_config("client", connect=[endpoint], namespace=namespace_for(run_id))
+        )
+        self.steps = 0
+        self.lock = threading.Lock()
+
+        def on_done(_sample: zenoh.Sample) -> None:
+            with self.lock:
+                self.steps += 1
+
+        self.sub = self.session.declare_subscriber("clock/done", on_done)
+
+    def wait_steps(self, n: int, timeout: float = 60.0) -> None:
+        """Until the run has done ``n`` superstep answers: it is really under way."""
+        deadline = time.monotonic() + timeout
+        while self.steps < n:
+            assert time.monotonic() < deadline, f"only {self.steps} supersteps"
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        except Exception:  # the router may be gone already
+            pass
+
+
+@contextmanager
+def watching(run: Run) -> Iterator[Watch]:
+    w = Watch(run.router_endpoint(), run.run_id())
+    try:
+        yield w
+    finally:
+        w.close()
+
+
+def comparable(summary: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in summary.items() if k not in VOLATILE}
+
+
+# --------------------------------------------------------------------------------------
+# 1. a sensor crashes mid-run
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(120)
+def test_sensor_sigkill_stops_the_run_with_a_partial_summary() -> None:
+    with started("batch-reactor", "--no-viz", "--json", "--duration", "60",
+                 names=ROLES4) as run:
+        with watching(run) as w:
+            w.wait_steps(300)
+            killed_at = time.time()
+            os.kill(run.scan()["sensor/2"], signal.SIGKILL)
+            rc = run.wait(60)
+        stderr = run.stderr()
+        assert rc == 1, stderr
+        s = run.summary()
+        assert "Traceback" not in stderr
+        assert "sensor/2" in s["stopped"]["reason"] and "SIGKILL" in s["stopped"]["reason"]
+        t = s["stopped"]["time"]
+        assert 0 < t < 60 and f"{t:.6f}" in s["stopped"]["reason"]
+        assert "error: run stopped" in stderr and "sensor/2" in stderr
+        lost = s["lost"]["sensor/2"]
+        assert lost["time"] == t and not lost["dropped"]
+        latency = lost["detected_wall"] - killed_at
+        print(f"sensor SIGKILL detected after {1e3 * latency:.1f} ms (virtual clock)")
+        assert 0 <= latency < 1.0
+        # the partial summary: the other sensors' results up to the stop
+        assert s["sensors"][1]["lost_at"] == t
+        others = [e for e in s["sensors"] if e["index"] != 2]
+        assert all(e["transmissions"] > 0 and max(e["times"]) <= t for e in others)
+        run.assert_no_process_left()
+
+
+@pytest.mark.timeout(120)
+def test_sensor_sigkill_with_on_fault_continue_goes_on_without_it() -> None:
+    with started("batch-reactor", "--no-viz", "--json", "--duration", "8",
+                 "--on-fault", "continue", names=ROLES4) as run:
+        with watching(run) as w:
+            w.wait_steps(300)
+            killed_at = time.time()
+            os.kill(run.scan()["sensor/3"], signal.SIGKILL)
+            rc = run.wait(90)
+        stderr = run.stderr()
+        assert rc == 0, stderr
+        s = run.summary()
+        assert s["stopped"] is None and "Traceback" not in stderr
+        lost = s["lost"]["sensor/3"]
+        assert lost["dropped"] and 0 < lost["time"] < 8
+        assert "sensor/3 was lost" in stderr
+        latency = lost["detected_wall"] - killed_at
+        print(f"sensor SIGKILL detected after {1e3 * latency:.1f} ms (continue)")
+        assert 0 <= latency < 1.0
+        assert s["sensors"][2]["lost_at"] == lost["time"]
+        # the others went on to the end, with the controller holding sensor 3's last value
+        for e in s["sensors"]:
+            if e["index"] != 3:
+                assert max(e["times"]) > lost["time"] + 1.0
+        assert math.isfinite(s["V_end"])
+        run.assert_no_process_left()
