@@ -411,14 +411,24 @@ class Topology:
         return [(h.netns, h.iface), (self.router.netns, h.peer)]
 
     def limit_rate(
-        self, host: str, rate: str = "256kbit", burst: str = "2kb", latency: str = "100ms"
+        self,
+        host: str,
+        up: str = "1mbit",
+        down: str = "8mbit",
+        burst: str = "4kb",
+        latency: str = "200ms",
     ) -> None:
-        """A ``tbf`` rate limit on both directions of ``host``'s link.
+        """``tbf`` rate limits on ``host``'s link: ``up`` from the host, ``down`` to it.
 
-        Packets queue up to ``latency`` behind the token bucket and are dropped
-        beyond it, which TCP turns into retransmissions.
+        Each limit is a qdisc on the sending end. Packets queue up to ``latency``
+        behind the token bucket and are dropped beyond it, which TCP turns into
+        retransmissions. A ``down`` below the traffic to the host stalls its
+        senders too: zenoh's BLOCK congestion control pushes back through the router.
         """
-        for netns, dev in self._ends(host):
+        h = self[host]
+        if h.iface is None or h.peer is None:
+            raise ValueError("the router host has no link of its own; name the other host")
+        for netns, dev, rate in ((h.netns, h.iface, up), (self.router.netns, h.peer, down)):
             _run(
                 ["ip", "netns", "exec", netns, "tc", "qdisc", "replace", "dev", dev, "root",
                  "tbf", "rate", rate, "burst", burst, "latency", latency]

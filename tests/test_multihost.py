@@ -1,0 +1,164 @@
+"""Issue 6: the testbed across several hosts, made of Linux network namespaces.
+
+Four hosts (tests/netns.py): the router host runs ``dectrig router --listen
+tcp/10.77.0.1:7447`` and ``dectrig supervise``; the controller, the plant and
+the sensors each run in a host of their own, joined to the router host by a
+veth link, started with the per-role commands, ``--connect`` and a shared
+``--run-id``, exactly as on real hosts.
+
+Needs root (namespaces) and, for the link-limit test, ``nft``; otherwise the
+tests skip with the reason. Always without the Rerun logger.
+"""
+
+from __future__ import annotations
+
+import secrets
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import netns
+import numpy as np
+import pytest
+from conftest import dectrig_json
+
+# Run == simulate is established on one host with this tolerance on instants.
+INSTANT_TOL = 1e-9
+SCENARIO = "batch-reactor"
+# Real-time runs are kept short: each plant second is a wall second on a shared
+# 2-core machine, and 3 s give every sensor 60+ transmissions to measure.
+REALTIME_DURATION = 3.0
+# On the sensors' link: 10 % random drops each way and a 1 Mbit/s uplink (the
+# sensors send about 0.5 Mbit/s). The downlink stays at 8 Mbit/s because the
+# plant streams about 3 Mbit/s of measurements to the sensors, and a downlink
+# below that stalls the plant through zenoh's BLOCK congestion control.
+DROP_PERCENT = 10.0
+UPLINK = "1mbit"
+DOWNLINK = "8mbit"
+
+
+def run_id() -> str:
+    return f"mh-{secrets.token_hex(4)}"
+
+
+def our_processes(run_ids: list[str]) -> list[str]:
+    """Command lines of live processes that belong to one of ``run_ids``."""
+    found = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            argv = cmdline.read_bytes().split(b"\0")
+        except OSError:  # the process ended while we looked
+            continue
+        text = b" ".join(argv).decode(errors="replace")
+        if any(r in text for r in run_ids):
+            found.append(text)
+    return found
+
+
+RUN_IDS: list[str] = []
+
+
+@pytest.fixture(scope="module", autouse=True)
+def nothing_left_behind() -> Iterator[None]:
+    """Point 4: after the tests no namespace they created exists, and no process of theirs runs.
+
+    The check is a finaliser, so it runs however the tests ended.
+    """
+    netns.require_namespaces()
+    yield
+    left = sorted(set(netns.created_namespaces()) & set(netns.list_namespaces()))
+    assert not left, f"namespaces left behind: {left}"
+    assert not our_processes(RUN_IDS), our_processes(RUN_IDS)
+
+
+def across_hosts(topo: netns.Topology, **kw: Any) -> dict[str, Any]:
+    rid = run_id()
+    RUN_IDS.append(rid)
+    return netns.run_across_hosts(topo, SCENARIO, run_id=rid, **kw)
+
+
+def sensor_transport(summary: dict[str, Any]) -> dict[str, tuple[float, float]]:
+    """(mean, max) measured transport latency of each sensor-to-controller link, in s."""
+    return {
+        name: (v["transport_mean"], v["transport_max"])
+        for name, v in summary["links"].items()
+        if name.startswith("sensor_to_controller/")
+    }
+
+
+def assert_realtime_ok(summary: dict[str, Any]) -> None:
+    """Completed, every inter-transmission interval >= T_i, transport latency on every link."""
+    assert summary["clock"] == "realtime" and summary["stopped"] is None
+    assert summary["duration"] == REALTIME_DURATION
+    for s in summary["sensors"]:
+        assert s["transmissions"] >= 2, s["index"]
+        # 1 ns of slack for the float rounding of t_last + T_i.
+        gaps = np.diff(s["times"])
+        assert gaps.min() >= s["T"] - 1e-9, (s["index"], gaps.min(), s["T"])
+    # Every link that carried a message reports its measured transport latency.
+    used = {name: v for name, v in summary["links"].items() if v["sent"]}
+    assert any(n.startswith("sensor_to_controller/") for n in used)
+    for name, v in used.items():
+        assert 0 < v["transport_mean"] <= v["transport_max"], name
+
+
+@pytest.mark.timeout(240)
+def test_virtual_time_across_four_hosts_is_the_single_host_result() -> None:
+    """Point 1, over the scenario's full 10 s."""
+    ref = dectrig_json("simulate", SCENARIO)
+    with netns.Topology() as topo:
+        got = across_hosts(topo, clock="virtual", timeout=180.0)
+    assert got["clock"] == "virtual" and got["stopped"] is None and ref["stopped"] is None
+    assert got["duration"] == ref["duration"] == 10.0
+    for g, r in zip(got["sensors"], ref["sensors"], strict=True):
+        assert g["transmissions"] == r["transmissions"], g["index"]
+        np.testing.assert_allclose(g["times"], r["times"], rtol=0, atol=INSTANT_TOL)
+    assert got["controller_updates"] == ref["controller_updates"]
+    assert got["V_end"] == pytest.approx(ref["V_end"], rel=1e-9)
+    for name, r in ref["links"].items():
+        g = got["links"][name]
+        assert (g["sent"], g["delivered"], g["dropped"]) == (
+            r["sent"],
+            r["delivered"],
+            r["dropped"],
+        ), name
+
+
+@pytest.mark.timeout(120)
+def test_real_time_across_hosts_reports_transport_latency() -> None:
+    """Point 2, at --speed 1.0 over 3 s."""
+    with netns.Topology() as topo:
+        got = across_hosts(
+            topo, clock="realtime", speed=1.0, duration=REALTIME_DURATION, timeout=90.0
+        )
+    assert_realtime_ok(got)
+
+
+@pytest.mark.timeout(200)
+def test_rate_limit_and_drops_on_the_sensors_link_raise_transport_latency() -> None:
+    """Point 3: the same hosts without and then with the limits, one run each."""
+    netns.require_nft()
+    with netns.Topology() as topo:
+        common: dict[str, Any] = {
+            "clock": "realtime",
+            "speed": 1.0,
+            "duration": REALTIME_DURATION,
+            "timeout": 90.0,
+        }
+        free = across_hosts(topo, **common)
+        topo.limit_rate("sensors", up=UPLINK, down=DOWNLINK)
+        topo.drop_random("sensors", DROP_PERCENT)
+        limited = across_hosts(topo, **common)
+        dropped = topo.dropped("sensors")
+        qdisc = topo.qdisc("sensors")
+    assert_realtime_ok(free)
+    assert_realtime_ok(limited)
+    assert dropped > 0, "the nftables rules dropped nothing"
+    assert "tbf" in qdisc, qdisc
+    before, after = sensor_transport(free), sensor_transport(limited)
+    mean_before = float(np.mean([m for m, _ in before.values()]))
+    mean_after = float(np.mean([m for m, _ in after.values()]))
+    # TCP turns each dropped segment into a retransmission: the messages behind
+    # it wait, so both the mean and the worst case rise.
+    assert mean_after > mean_before, (before, after)
+    assert max(x for _, x in after.values()) > max(x for _, x in before.values()), (before, after)
