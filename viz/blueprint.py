@@ -23,7 +23,9 @@ def default_blueprint(n: int, updates: bool) -> rrb.Blueprint:
     left = rrb.Vertical(
         ts("(a) V(x(t))", schema.V),
         ts("(b) dV/dt", schema.DV),
-        ts("(c) inter-transmission times", schema.SENSORS, ["+ /sensors/*/interval"]),
+        # Explicit entity lists: an entity filter's wildcard only works as a trailing /**.
+        ts("(c) inter-transmission times", schema.SENSORS,
+           [f"+ {schema.sensor_interval(i)}" for i in range(1, n + 1)]),
         rrb.Spatial2DView(name="(d) D(T, t): distribution of inter-transmission times",
                           origin=schema.CDF_ROOT),
     )
@@ -34,7 +36,8 @@ def default_blueprint(n: int, updates: bool) -> rrb.Blueprint:
     )
     right = rrb.Vertical(
         ts("state x_i and held x_s,i", "/state"),
-        ts("transmissions (event raster)", schema.SENSORS, ["+ /sensors/*/tx"]),
+        ts("transmissions (event raster)", schema.SENSORS,
+           [f"+ {schema.sensor_tx(i)}" for i in range(1, n + 1)]),
         params,
         ts("network: applied latency and drops", schema.NETWORK),
         rrb.Tabs(

@@ -250,6 +250,33 @@ def _sum(xs: list[float]) -> float:
     return total
 
 
+def blueprint_views(path: Path | str) -> list[dict[str, Any]]:
+    """The views of the blueprint stored in a recording: name, class, origin, contents."""
+    from rerun.chunk import RrdReader
+
+    path = Path(path)
+    _check_file(path)
+    reader = RrdReader(str(path))
+    stores = reader.blueprints()
+    if not stores:
+        raise RecordingError(f"{path}: no blueprint stored")
+    views: dict[str, dict[str, Any]] = defaultdict(lambda: {"contents": []})
+    for ch in reader.stream(store=stores[-1]):
+        parts = ch.entity_path.strip("/").split("/")
+        if parts[0] != "view" or len(parts) < 2:
+            continue
+        rb = ch.to_record_batch()
+        cols = {n: rb.column(n).to_pylist()[-1] for n in _data_columns(rb)}
+        v = views[parts[1]]
+        if "ViewBlueprint:space_origin" in cols:
+            v["origin"] = cols["ViewBlueprint:space_origin"][0]
+            v["class"] = cols.get("ViewBlueprint:class_identifier", [None])[0]
+            v["name"] = (cols.get("ViewBlueprint:display_name") or [None])[0]
+        if "ViewContents:query" in cols:
+            v["contents"] = list(cols["ViewContents:query"])
+    return [dict(v, id=k) for k, v in views.items() if "origin" in v]
+
+
 def inspect_recording(path: Path | str) -> dict[str, Any]:
     """``dectrig inspect``: the summary of a recording (a missing footer only warns)."""
     with warnings.catch_warnings(record=True) as caught:

@@ -20,14 +20,14 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dectrig_net.node import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.transport import Bus, Inbound, decode, run_key
-from viz.blueprint import default_blueprint
-from viz.recorder import Recorder, metadata
-from viz.sinks import new_recording, open_sinks
+
+if TYPE_CHECKING:
+    from viz.recorder import Recorder
 
 START_TIMEOUT = 60.0  # from the logger's start to the supervisor's ctl/start
 IDLE_TIMEOUT = 60.0  # a running run that sends nothing for this long is given up
@@ -53,18 +53,6 @@ class LoggerNode:
         self.run_id = run_id
         self.record = None if record is None else Path(record).absolute()
         self.names = role_names(setup.n)
-        self.recorder = Recorder(setup)
-        self.meta = metadata(setup, run_id)
-        self.rec = new_recording(run_id)
-        # Sinks before the token: the supervisor must not start a run we cannot record.
-        open_sinks(
-            self.rec,
-            record=self.record,
-            serve=serve,
-            blueprint=default_blueprint(setup.n, bool(setup.scenario.controller.updates)),
-            port=port,
-        )
-        self.recorder.log_static(self.rec, self.meta)
         self.reports: dict[str, dict[str, Any]] = {}
         self.clock: str | None = None
         self.t_end: float | None = None
@@ -80,7 +68,25 @@ class LoggerNode:
         for key in ("ctl/ready", "report/logger"):
             bus.declare(key)
         bus.watch_liveliness("alive/supervisor")
+        # Present (and subscribed) first, recording second: importing rerun takes seconds on
+        # a loaded machine and the supervisor waits only ROLE_WAIT for every token. It cannot
+        # start the run early anyway: the logger says ready only once the sinks are open.
         bus.token("alive/logger")
+        from viz.blueprint import default_blueprint
+        from viz.recorder import Recorder, metadata
+        from viz.sinks import new_recording, open_sinks
+
+        self.recorder: Recorder = Recorder(setup)
+        self.meta = metadata(setup, run_id)
+        self.rec = new_recording(run_id)
+        open_sinks(
+            self.rec,
+            record=self.record,
+            serve=serve,
+            blueprint=default_blueprint(setup.n, bool(setup.scenario.controller.updates)),
+            port=port,
+        )
+        self.recorder.log_static(self.rec, self.meta)
 
     # -- the loop ------------------------------------------------------------
     def expected(self) -> int | None:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from dectrig_net.roles import Setup, make_runner, role_names
+from dectrig_net.roles import C2P_LINK, Setup, c2s_link, role_names, s2c_link
 from dectrig_net.scenario import to_toml
 from viz import cdf, schema
 
@@ -39,11 +39,13 @@ class Pending:
 
 
 def link_names(setup: Setup) -> list[str]:
-    """Every emulated link of the run (the summary lists them even when idle)."""
-    names: list[str] = []
-    for role in role_names(setup.n):
-        names += [link.name for link in make_runner(setup, role).links.values()]
-    return sorted(names)
+    """Every emulated link of the run (the summary lists them even when idle).
+
+    Named as ``roles.make_runner`` names them; building the runners themselves would
+    cost a second of start-up (the plant's propagator)."""
+    n = setup.n
+    return sorted([C2P_LINK, *(c2s_link(i) for i in range(1, n + 1)),
+                   *(s2c_link(i) for i in range(1, n + 1))])
 
 
 def metadata(setup: Setup, run_id: str, clock: str | None = None) -> dict[str, Any]:
@@ -108,7 +110,7 @@ class Recorder:
         """Styling and metadata, once (static: valid on every timeline)."""
         names = [f"x_{i}" for i in range(1, self.n + 1)]
         colors = [schema.color(i) for i in range(1, self.n + 1)]
-        rec.log(schema.V, rr.SeriesLines(names="V(x)", colors=[(31, 31, 31)]), static=True)
+        rec.log(schema.V, rr.SeriesLines(names="V(x)", colors=[(86, 180, 233)]), static=True)
         rec.log(schema.DV, rr.SeriesLines(names="dV/dt", colors=[(178, 34, 34)]), static=True)
         rec.log(schema.STATE_X, rr.SeriesLines(names=names, colors=colors), static=True)
         rec.log(
@@ -133,7 +135,7 @@ class Recorder:
             )
         rec.log(
             schema.PARAMS_V_S,
-            rr.SeriesLines(names="V_s", colors=[(31, 31, 31)], interpolation_mode="StepAfter"),
+            rr.SeriesLines(names="V_s", colors=[(86, 180, 233)], interpolation_mode="StepAfter"),
             static=True,
         )
         for i in range(1, self.n + 1):

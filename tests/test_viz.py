@@ -1,0 +1,367 @@
+"""The Rerun logger and recordings, with real processes (issue 4, points 1-6).
+
+Runs are short (2-3 plant seconds) and shared between tests through
+module-scoped fixtures: the machine has two cores and other suites run
+beside this one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from viz import schema
+from viz.inspect import RecordingError, blueprint_views, load_recording, summary_of
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv").exists() else sys.executable
+RERUN = str(ROOT / ".venv" / "bin" / "rerun")
+LVP_ICDS = [
+    Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json"),
+    Path("/usr/share/vulkan/icd.d/lvp_icd.aarch64.json"),
+]
+# Recomputed from the recording or describing the supervisor, not the run: not compared.
+NOT_COMPARED = {"coordination", "wall_time", "recording"}
+
+
+def dectrig(*args: str, timeout: float = 150.0) -> subprocess.CompletedProcess[str]:
+    """``python -m dectrig_net ARGS`` in its own process group; killed whole on timeout."""
+    proc = subprocess.Popen(
+        [PY, "-m", "dectrig_net", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        raise AssertionError(f"dectrig {' '.join(args)} timed out; stderr:\n{err}") from None
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def run_json(tmp: Path, scenario: str, duration: str) -> tuple[dict[str, Any], Path]:
+    rrd = tmp / f"{scenario}.rrd"
+    cp = dectrig("run", scenario, "--duration", duration, "--json", "--record", str(rrd))
+    assert cp.returncode == 0, cp.stderr
+    return json.loads(cp.stdout), rrd
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    return run_json(tmp_path_factory.mktemp("batch"), "batch-reactor", "2")
+
+
+@pytest.fixture(scope="module")
+def updates(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    return run_json(tmp_path_factory.mktemp("updates"), "nonlinear-updates", "3")
+
+
+def assert_same_summary(run: dict[str, Any], insp: dict[str, Any]) -> None:
+    keys = (set(run) | set(insp)) - NOT_COMPARED
+    for key in sorted(keys - {"sensors", "updates"}):
+        assert insp.get(key) == run.get(key), key
+    assert len(insp["sensors"]) == len(run["sensors"])
+    for a, b in zip(run["sensors"], insp["sensors"], strict=True):
+        assert b["transmissions"] == a["transmissions"] == len(a["times"])
+        assert b["times"] == pytest.approx(a["times"], abs=1e-9, rel=0)
+        for k in ("min_interval", "mean_interval"):
+            assert b[k] == pytest.approx(a[k], abs=1e-9, rel=0)
+        assert {k: v for k, v in b.items() if k not in ("times", "min_interval", "mean_interval")
+                } == {k: v for k, v in a.items() if k not in ("times", "min_interval",
+                                                               "mean_interval")}
+    assert insp.get("updates") == run.get("updates")
+
+
+# -- 1. inspect == run --json -------------------------------------------------------------
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("which", ["batch", "updates"])
+def test_inspect_equals_run_json(which: str, request: pytest.FixtureRequest) -> None:
+    run, rrd = request.getfixturevalue(which)
+    rec = run["recording"]
+    assert rec["complete"] is True and rec["path"] == str(rrd)
+    assert rec["observations"] == rec["expected"] > 0
+    cp = dectrig("inspect", str(rrd), "--json", timeout=60)
+    assert cp.returncode == 0, cp.stderr
+    insp = json.loads(cp.stdout)
+    assert_same_summary(run, insp)
+    assert insp["recording"]["footer"] is True
+    assert insp["recording"]["rows"] == rec["rows"]
+    if which == "updates":  # the comparison of updates must not be vacuous
+        assert run["controller_updates"] >= 2 and len(run["updates"]) == run["controller_updates"]
+
+
+# -- 2. SIGTERM of the launcher halfway -----------------------------------------------------
+@pytest.mark.timeout(180)
+def test_sigterm_halfway_leaves_a_valid_recording(tmp_path: Path) -> None:
+    rrd = tmp_path / "cut.rrd"
+    proc = subprocess.Popen(
+        [PY, "-m", "dectrig_net", "run", "batch-reactor", "--duration", "60", "--quiet",
+         "--record", str(rrd)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )
+    try:
+        # Halfway: the recording is growing, i.e. telemetry flows (60 plant s take far longer).
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and proc.poll() is None:
+            if rrd.exists() and rrd.stat().st_size > 200_000:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, f"the run ended before it could be stopped: {proc.stderr}"
+        assert rrd.exists() and rrd.stat().st_size > 200_000, "no telemetry was recorded"
+        # Every process of the run carries its run id: find it from the logger's argv.
+        found = subprocess.run(["pgrep", "-af", str(rrd)], capture_output=True, text=True)
+        argv = found.stdout.split()
+        run_id = argv[argv.index("--run-id") + 1]
+        proc.send_signal(signal.SIGTERM)  # the launcher only, as a service manager would
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode != 0, err
+    verify = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True,
+                            timeout=60, start_new_session=True)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    rec = load_recording(rrd)
+    assert rec.footer
+    s = summary_of(rec)
+    assert s["recording"]["complete"] is False
+    assert sum(e["transmissions"] for e in s["sensors"]) > 10
+    assert 0 < s["V_end"] < s["V0"]
+    left = subprocess.run(["pgrep", "-af", run_id], capture_output=True, text=True)
+    assert left.stdout == "", f"processes of the stopped run remain: {left.stdout}"
+
+
+# -- 3. every view of the default blueprint has data -----------------------------------------
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("which", ["batch", "updates"])
+def test_every_view_has_rows(which: str, request: pytest.FixtureRequest) -> None:
+    _, rrd = request.getfixturevalue(which)
+    rec = load_recording(rrd)
+    views = blueprint_views(rrd)
+    assert len(views) >= 10
+    origins = {v["origin"] for v in views}
+    assert {schema.V, schema.DV, schema.CDF_ROOT, schema.NETWORK, "/state"} <= origins
+    for view in views:
+        explicit = [q[2:].strip() for q in view["contents"] if q.startswith("+ ")
+                    and "$origin" not in q]
+        targets = explicit or [view["origin"]]
+        if view["class"] == "TextDocument":
+            assert any(e == t for t in targets for e in rec.static), view
+            continue
+        rows = {e: rec.rows(e) for e in rec.temporal
+                for t in targets if e == t or e.startswith(t.rstrip("/") + "/")}
+        assert rows and sum(rows.values()) > 0, f"view {view['name']!r} shows nothing: {view}"
+        for t in explicit:  # each listed entity must have rows of its own
+            assert rec.rows(t) > 0, (view["name"], t)
+
+
+# -- 4. a real viewer, headless ---------------------------------------------------------------
+def png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    assert data[12:16] == b"IHDR"
+    w, h = struct.unpack(">II", data[16:24])
+    return int(w), int(h)
+
+
+@pytest.mark.timeout(180)
+def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path: Path) -> None:
+    icd = next((p for p in LVP_ICDS if p.exists()), None)
+    if icd is None:
+        pytest.skip("no Vulkan software rasterizer: install mesa-vulkan-drivers (lavapipe), "
+                    "e.g. as root via scripts/test.sh")
+    from rerun.experimental import ViewerClient
+
+    from viz.sinks import free_loopback_port
+
+    _, rrd = batch
+    port = free_loopback_port()
+    log = (tmp_path / "viewer.log").open("w")
+    viewer = subprocess.Popen(
+        [RERUN, "--headless", "--bind", "127.0.0.1", "--port", str(port), str(rrd)],
+        env={**os.environ, "VK_ICD_FILENAMES": str(icd)},
+        stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+    )
+    shot = tmp_path / "viewer.png"
+    try:
+        client = None
+        deadline = time.monotonic() + 60
+        while client is None and time.monotonic() < deadline:
+            assert viewer.poll() is None, (tmp_path / "viewer.log").read_text()
+            try:
+                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                state = client.get_state()
+            except Exception:
+                client = None
+                time.sleep(0.5)
+        assert client is not None, "the viewer did not answer within 60 s"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            state = client.get_state()
+            if state.views and not state.loading and state.active_recording is not None:
+                break
+            time.sleep(0.5)
+        assert state.views and not state.loading, state
+        time.sleep(3.0)  # a few frames with everything loaded
+        client.save_screenshot(str(shot))
+        state = client.get_state()
+    finally:
+        os.killpg(viewer.pid, signal.SIGTERM)
+        try:
+            viewer.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(viewer.pid, signal.SIGKILL)
+            viewer.wait()
+        log.close()
+    names = {v.name for v in state.views}
+    assert {"(a) V(x(t))", "(b) dV/dt", "(c) inter-transmission times"} <= names
+    problems = [(v.name, r.severity, r.summary) for v in state.views for r in v.reports
+                if r.severity.lower() in ("error", "warning")]
+    assert not problems, problems
+    w, h = png_size(shot)
+    assert w >= 800 and h >= 600
+    import numpy as np
+    from matplotlib.image import imread
+
+    img = imread(str(shot))[..., :3]
+    # Not blank: many distinct colours and a real spread of brightness.
+    assert float(img.std()) > 0.05
+    colours = np.unique((img.reshape(-1, 3) * 255).astype(np.uint8), axis=0)
+    assert len(colours) > 200
+
+
+# -- 5. no telemetry lost in virtual time ----------------------------------------------------
+@pytest.mark.timeout(240)
+def test_rows_sent_equal_rows_recorded(batch: tuple[dict[str, Any], Path]) -> None:
+    """The networked run is deterministic: the in-memory run sends exactly the same rows."""
+    from dectrig_net.cli import _setup
+    from dectrig_net.engine import simulate
+
+    run, rrd = batch
+    sent: dict[str, int] = {}
+    bodies = 0
+
+    def observe(_name: str, outs: list[Any]) -> None:
+        nonlocal bodies
+        for o in outs:
+            bodies += 1
+            b = o.body
+            if b["kind"] == "plant":
+                for e in (schema.V, schema.DV, schema.STATE_X):
+                    sent[e] = sent.get(e, 0) + len(b["t"])
+            elif b["kind"] == "tx":
+                e = schema.sensor_tx(b["sensor"])
+                sent[e] = sent.get(e, 0) + 1
+            elif b["kind"] == "xs":
+                sent[schema.STATE_XS] = sent.get(schema.STATE_XS, 0) + 1
+            elif b["kind"] == "latency":
+                e = schema.link_latency(b["link"])
+                sent[e] = sent.get(e, 0) + 1
+            elif b["kind"] == "drop":
+                e = schema.link_drop(b["link"])
+                sent[e] = sent.get(e, 0) + 1
+
+    simulate(_setup("batch-reactor", None, 2.0), observe)
+    assert run["recording"]["observations"] == run["recording"]["expected"] == bodies
+    rec = load_recording(rrd)
+    recorded = {e: rec.rows(e) for e in sent}
+    assert recorded == sent
+    assert sent[schema.V] >= 2000  # 1 kHz of plant time over 2 s
+
+
+# -- 6. report ---------------------------------------------------------------------------
+@pytest.mark.timeout(240)
+def test_report_writes_pngs(updates: tuple[dict[str, Any], Path], tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    _, rrd = updates
+    out = tmp_path / "fig"
+    cp = dectrig("report", str(rrd), "-o", str(out), timeout=120)
+    assert cp.returncode == 0, cp.stderr
+    paths = [Path(line) for line in cp.stdout.split()]
+    assert {p.name for p in paths} == {"fig_V_dV.png", "fig_intervals.png", "fig_cdf.png",
+                                       "fig_params.png"}
+    for p in paths:
+        assert p.parent == out and p.stat().st_size > 10_000, p
+        w, h = png_size(p)
+        assert 600 <= w <= 4000 and 400 <= h <= 4000, (p, w, h)
+
+
+def test_report_without_matplotlib(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from viz.report import write_report
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import fails as if not installed
+    with pytest.raises(RecordingError, match="matplotlib"):
+        write_report(tmp_path / "x.rrd", tmp_path / "out")
+
+
+# -- reading bad files ---------------------------------------------------------------------
+def test_inspect_rejects_missing_and_foreign_files(tmp_path: Path) -> None:
+    from viz.inspect import inspect_recording
+
+    with pytest.raises(RecordingError, match="no such file"):
+        inspect_recording(tmp_path / "missing.rrd")
+    junk = tmp_path / "junk.rrd"
+    junk.write_text("not a recording\n")
+    with pytest.raises(RecordingError, match="not a Rerun recording"):
+        inspect_recording(junk)
+    cp = dectrig("inspect", str(junk), timeout=60)
+    assert cp.returncode == 2 and "not a Rerun recording" in cp.stderr
+    assert "Traceback" not in cp.stderr
+
+
+KILLED_LOGGER = """
+import os, signal, sys
+import rerun as rr
+from dectrig_net.cli import _setup
+from dectrig_net.engine import simulate
+from viz.recorder import Recorder, metadata
+from viz.sinks import new_recording
+setup = _setup("batch-reactor", None, 0.5)
+r = Recorder(setup)
+rec = new_recording("killed")
+rec.set_sinks(rr.FileSink(sys.argv[1]))
+r.log_static(rec, metadata(setup, "killed", "virtual"))
+simulate(setup, lambda _n, outs: [r.add(o.body) for o in outs])
+r.flush(rec)
+rec.flush()
+os.kill(os.getpid(), signal.SIGKILL)  # no disconnect: no footer
+"""
+
+
+@pytest.mark.timeout(120)
+def test_recording_without_footer_reads_with_warning(tmp_path: Path) -> None:
+    from dectrig_net.cli import _setup
+    from dectrig_net.engine import simulate
+
+    rrd = tmp_path / "killed.rrd"
+    cp = subprocess.run([PY, "-c", KILLED_LOGGER, str(rrd)], cwd=ROOT, capture_output=True,
+                        text=True, timeout=100, start_new_session=True)
+    assert cp.returncode == -signal.SIGKILL, cp.stderr
+    verify = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True,
+                            timeout=60, start_new_session=True)
+    assert verify.returncode != 0  # really no footer
+    out = dectrig("inspect", str(rrd), "--json", timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "no footer" in out.stderr
+    insp = json.loads(out.stdout)
+    ref = simulate(_setup("batch-reactor", None, 0.5))
+    assert insp["recording"]["footer"] is False
+    assert [e["transmissions"] for e in insp["sensors"]] == [
+        e["transmissions"] for e in ref["sensors"]]
+    assert insp["V0"] == ref["V0"]
+
