@@ -84,6 +84,11 @@ def _run(argv: Sequence[str], *, stdin: str | None = None, check: bool = True) -
     return proc.stdout
 
 
+def _in(netns: str, *argv: str) -> list[str]:
+    """``argv`` run inside ``netns``."""
+    return ["ip", "netns", "exec", netns, *argv]
+
+
 def list_namespaces() -> list[str]:
     """Names of the named network namespaces (``ip netns list``)."""
     out = _run(["ip", "netns", "list"], check=False)
@@ -138,7 +143,7 @@ def nft_support() -> str | None:
     try:
         _run(["ip", "netns", "add", probe])
         # The very rules drop_random loads, so a syntax change cannot pass the probe.
-        _run(["ip", "netns", "exec", probe, "nft", "-f", "-"], stdin=_nft_rules("lo", 0))
+        _run(_in(probe, "nft", "-f", "-"), stdin=_nft_rules("lo", 0))
     except NetnsError as exc:
         return f"nftables does not work in a namespace: {exc}"
     finally:
@@ -332,8 +337,21 @@ class Topology:
                 assert h.iface is not None and h.peer is not None
                 self._add_namespace(h.netns)
                 _run(
-                    ["ip", "-n", h.netns, "link", "add", h.iface, "type", "veth",
-                     "peer", "name", h.peer, "netns", r.netns]
+                    [
+                        "ip",
+                        "-n",
+                        h.netns,
+                        "link",
+                        "add",
+                        h.iface,
+                        "type",
+                        "veth",
+                        "peer",
+                        "name",
+                        h.peer,
+                        "netns",
+                        r.netns,
+                    ]
                 )
                 gw = f"{NET_PREFIX}.{k}.1"
                 _run(["ip", "-n", r.netns, "addr", "add", f"{gw}/30", "dev", h.peer])
@@ -390,7 +408,7 @@ class Topology:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
         with out.open("wb") as fo, err.open("wb") as fe:
             popen = subprocess.Popen(
-                ["ip", "netns", "exec", self[host].netns, *argv],
+                _in(self[host].netns, *argv),
                 stdin=subprocess.DEVNULL,
                 stdout=fo,
                 stderr=fe,
@@ -425,14 +443,9 @@ class Topology:
         retransmissions. A ``down`` below the traffic to the host stalls its
         senders too: zenoh's BLOCK congestion control pushes back through the router.
         """
-        h = self[host]
-        if h.iface is None or h.peer is None:
-            raise ValueError("the router host has no link of its own; name the other host")
-        for netns, dev, rate in ((h.netns, h.iface, up), (self.router.netns, h.peer, down)):
-            _run(
-                ["ip", "netns", "exec", netns, "tc", "qdisc", "replace", "dev", dev, "root",
-                 "tbf", "rate", rate, "burst", burst, "latency", latency]
-            )
+        for (netns, dev), rate in zip(self._ends(host), (up, down), strict=True):
+            tbf = ["tbf", "rate", rate, "burst", burst, "latency", latency]
+            _run(_in(netns, "tc", "qdisc", "replace", "dev", dev, "root", *tbf))
 
     def drop_random(self, host: str, percent: float) -> None:
         """Drop ``percent`` % (0.01 % steps) of the packets in and out of ``host``'s link.
@@ -446,15 +459,12 @@ class Topology:
             raise NetnsError(reason)
         netns, dev = self._ends(host)[0]
         rules = _nft_rules(dev, round(percent * 100))
-        _run(["ip", "netns", "exec", netns, "nft", "-f", "-"], stdin=rules)
+        _run(_in(netns, "nft", "-f", "-"), stdin=rules)
 
     def dropped(self, host: str) -> int:
         """Packets the random-drop rules of ``host`` dropped so far (0 without rules)."""
-        out = _run(
-            ["ip", "netns", "exec", self[host].netns, "nft", "-j", "list", "table", "inet",
-             NFT_TABLE],
-            check=False,
-        )
+        nft = ["nft", "-j", "list", "table", "inet", NFT_TABLE]
+        out = _run(_in(self[host].netns, *nft), check=False)
         try:
             items = json.loads(out).get("nftables", [])
         except ValueError:
@@ -469,7 +479,7 @@ class Topology:
     def qdisc(self, host: str) -> str:
         """``tc -s qdisc show`` of both ends of ``host``'s link (for diagnostics)."""
         return "".join(
-            _run(["ip", "netns", "exec", ns, "tc", "-s", "qdisc", "show", "dev", dev], check=False)
+            _run(_in(ns, "tc", "-s", "qdisc", "show", "dev", dev), check=False)
             for ns, dev in self._ends(host)
         )
 

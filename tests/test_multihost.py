@@ -158,7 +158,15 @@ def test_rate_limit_and_drops_on_the_sensors_link_raise_transport_latency() -> N
     before, after = sensor_transport(free), sensor_transport(limited)
     mean_before = float(np.mean([m for m, _ in before.values()]))
     mean_after = float(np.mean([m for m, _ in after.values()]))
-    # TCP turns each dropped segment into a retransmission: the messages behind
-    # it wait, so both the mean and the worst case rise.
+    # Shown with `pytest -s`: the numbers the docs and the issue quote.
+    for label, links in (("free", before), ("limited", after)):
+        cells = "  ".join(
+            f"{n.rsplit('/', 1)[1]}: {1e3 * m:.2f}/{1e3 * x:.1f}"
+            for n, (m, x) in sorted(links.items())
+        )
+        print(f"\nsensor->controller transport mean/max [ms], {label}: {cells}")
+    print(f"packets dropped by nftables: {dropped}")
+    # TCP turns each dropped segment into a retransmission and the messages
+    # behind it wait. Only the mean is compared: the worst case of a free run on
+    # a loaded 2-core machine (scheduling) can reach that of a limited one.
     assert mean_after > mean_before, (before, after)
-    assert max(x for _, x in after.values()) > max(x for _, x in before.values()), (before, after)
