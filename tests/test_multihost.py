@@ -108,6 +108,7 @@ def test_virtual_time_across_four_hosts_is_the_single_host_result() -> None:
     ref = dectrig_json("simulate", SCENARIO)
     with netns.Topology() as topo:
         got = across_hosts(topo, clock="virtual", timeout=180.0)
+    print(f"\nvirtual, 10 s across four hosts: wall {got['wall_time']:.1f} s")
     assert got["clock"] == "virtual" and got["stopped"] is None and ref["stopped"] is None
     assert got["duration"] == ref["duration"] == 10.0
     for g, r in zip(got["sensors"], ref["sensors"], strict=True):
@@ -132,6 +133,10 @@ def test_real_time_across_hosts_reports_transport_latency() -> None:
             topo, clock="realtime", speed=1.0, duration=REALTIME_DURATION, timeout=90.0
         )
     assert_realtime_ok(got)
+    for name, v in sorted(got["links"].items()):
+        if v["sent"]:
+            mean, mx = 1e3 * v["transport_mean"], 1e3 * v["transport_max"]
+            print(f"\n{name}: transport mean {mean:.2f} ms, max {mx:.1f} ms", end="")
 
 
 @pytest.mark.timeout(200)
