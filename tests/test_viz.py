@@ -99,6 +99,8 @@ def test_inspect_equals_run_json(which: str, request: pytest.FixtureRequest) -> 
     assert_same_summary(run, insp)
     assert insp["recording"]["footer"] is True
     assert insp["recording"]["rows"] == rec["rows"]
+    first_v = load_recording(rrd).column(schema.V).scalars()[0, 0]  # type: ignore[union-attr]
+    assert first_v == pytest.approx(run["V0"], rel=1e-9)
     if which == "updates":  # the comparison of updates must not be vacuous
         assert run["controller_updates"] >= 2 and len(run["updates"]) == run["controller_updates"]
 

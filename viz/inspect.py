@@ -4,7 +4,8 @@ The summary is recomputed from the recorded rows alone, in the schema of
 ``run --json`` (:mod:`dectrig_net.summary`): transmissions from each
 sensor's ``t_exact`` column (float64, so the instants are exact although the
 timeline is integer nanoseconds), min/mean intervals with the same code as
-the run, V(0) and V(end) from the first and last ``/V`` rows, the updates
+the run, V(end) from the last ``/V`` row and V(0) from the metadata (V(x0),
+which the first row matches to rounding), the updates
 from their JSON rows, link counts and latencies from the network rows. Only
 what a recording cannot know is taken from the role reports logged in it
 (malformed-message counts, measured middleware latency) or left out
@@ -221,7 +222,7 @@ def summary_of(rec: Recording) -> dict[str, Any]:
         trigger=meta["trigger"],
         seed=meta["seed"],
         clock=meta.get("clock") or result.get("clock") or "unknown",
-        plant={"V0": float(vs[0]), "V_end": float(vs[-1])},
+        plant={"V0": float(meta.get("V0", vs[0])), "V_end": float(vs[-1])},
         controller={"updates": updates},
         sensors=sensors,
         links=links,

@@ -63,6 +63,9 @@ def metadata(setup: Setup, run_id: str, clock: str | None = None) -> dict[str, A
         "T": [float(v) for v in setup.sensor_T()],
         "updates_enabled": bool(scn.controller.updates),
         "links": link_names(setup),
+        # V(x(0)) as the plant computes it: the first /V row is the interpolated trajectory
+        # at t = 0, equal only to ~1e-15 for integrated (nonlinear) systems.
+        "V0": float(setup.system.V(np.array(scn.initial.x0, dtype=float))),
         "roles": role_names(setup.n),
         "design": setup.design.to_dict(),
         "scenario_toml": to_toml(scn),
