@@ -212,6 +212,17 @@ class Run:
         self.err.seek(0)
         return self.err.read().decode(errors="replace")
 
+    def wait_stderr(self, text: str, timeout: float) -> float:
+        """time.time() when ``text`` first shows in the run's stderr (polled every 10 ms)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if text in self.stderr():
+                return time.time()
+            if self.proc.poll() is not None and text not in self.stderr():
+                break
+            time.sleep(0.01)
+        raise AssertionError(f"{text!r} not in stderr:\n{self.stderr()}")
+
     def summary(self) -> dict[str, Any]:
         text = self.stdout().strip()
         assert text, f"no summary; stderr:\n{self.stderr()}"
@@ -362,4 +373,96 @@ def test_sensor_sigkill_with_on_fault_continue_goes_on_without_it() -> None:
             if e["index"] != 3:
                 assert max(e["times"]) > lost["time"] + 1.0
         assert math.isfinite(s["V_end"])
+        run.assert_no_process_left()
+
+
+# --------------------------------------------------------------------------------------
+# 2. the controller, the plant or the router crashes or hangs
+# --------------------------------------------------------------------------------------
+
+# what each role prints when the run ends under it: the supervisor's reason, or the
+# supervisor's token going away with the router
+ROLE_LINE = ("aborted by the supervisor", "the supervisor is gone")
+
+
+def _fault_run(target: str, sig: signal.Signals, lease: float | None) -> tuple[Run, float, int]:
+    extra = [] if lease is None else ["--lease", str(lease)]
+    run = Run(["batch-reactor", "--no-viz", "--json", "--duration", "60", *extra])
+    try:
+        run.wait_processes(ROLES4)
+        with watching(run) as w:
+            w.wait_steps(300)
+            t0 = time.time()
+            os.kill(run.scan()[target], sig)
+            # a survivor's line comes right after the supervisor acted on the loss
+            detected = min(
+                run.wait_stderr(ROLE_LINE[0] if target != "router" else ROLE_LINE[1], 30),
+                time.time(),
+            )
+            rc = run.wait(30)
+        ended = time.time() - t0
+        print(f"{target} {sig.name}: detected after {1e3 * (detected - t0):.0f} ms, "
+              f"run over after {ended:.2f} s")
+        return run, detected - t0, rc
+    except BaseException:
+        run.kill()
+        raise
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("target", ["controller", "plant", "router"])
+def test_a_crash_ends_every_process_and_names_the_role(target: str) -> None:
+    run, latency, rc = _fault_run(target, signal.SIGKILL, None)
+    try:
+        stderr = run.stderr()
+        assert rc == 1 and "Traceback" not in stderr, stderr
+        error = [line for line in stderr.splitlines() if line.startswith("error: run failed")]
+        assert len(error) == 1, stderr
+        assert target in error[0] and "SIGKILL" in error[0], error[0]
+        # every other role said why it stopped
+        for role in ROLES4:
+            if role not in (target, "router"):
+                assert any(line.startswith(f"dectrig {role}: ") and
+                           any(x in line for x in ROLE_LINE)
+                           for line in stderr.splitlines()), (role, stderr)
+        assert latency < 1.0
+        assert run.stdout() == ""  # no summary: the run has no plant or controller results
+        run.assert_no_process_left()
+    finally:
+        run.kill()
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("target", ["controller", "router"])
+def test_a_hung_process_is_detected_within_the_lease(target: str) -> None:
+    lease = 3.0
+    run, latency, rc = _fault_run(target, signal.SIGSTOP, lease)
+    try:
+        stderr = run.stderr()
+        assert rc == 1 and "Traceback" not in stderr, stderr
+        error = [line for line in stderr.splitlines() if line.startswith("error: run failed")]
+        assert len(error) == 1 and target in error[0] and "stopped" in error[0], stderr
+        # zenoh drops a silent peer after the lease; a little more for its keep-alive
+        # period and a loaded machine
+        assert lease * 0.5 < latency < lease + 1.5, latency
+        run.assert_no_process_left()
+    finally:
+        run.kill()
+
+
+@pytest.mark.timeout(120)
+def test_a_hung_sensor_stops_the_run_with_a_partial_summary() -> None:
+    with started("batch-reactor", "--no-viz", "--json", "--duration", "60", "--lease", "3",
+                 names=ROLES4) as run:
+        with watching(run) as w:
+            w.wait_steps(300)
+            t0 = time.time()
+            os.kill(run.scan()["sensor/4"], signal.SIGSTOP)
+            rc = run.wait(30)
+        s = run.summary()
+        assert rc == 1 and "sensor/4" in s["stopped"]["reason"]
+        assert "stopped" in s["stopped"]["reason"]
+        latency = s["lost"]["sensor/4"]["detected_wall"] - t0
+        print(f"sensor SIGSTOP detected after {latency:.2f} s (lease 3 s)")
+        assert 1.5 < latency < 4.5
         run.assert_no_process_left()
