@@ -1,0 +1,135 @@
+"""Benchmark of the Rerun logger (not a test).
+
+1. Throughput: observation payloads as the roles publish them (JSON, plant
+   bodies of 1 kHz rows, transmissions, held state, latencies) decoded,
+   recorded and written to an .rrd by the logger's own code path
+   (``transport.decode`` + ``Recorder.add`` + batched ``send_columns``).
+2. Cost in a run: wall time of ``dectrig run SCENARIO --clock virtual`` with
+   the logger (recording to a file) over the same run with ``--no-viz``,
+   alternating, median of the repeats. Target: ratio <= 1.3.
+
+    .venv/bin/python bench/bench_logger.py [--duration 5] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def payloads(duration: float) -> tuple[list[bytes], int]:
+    """The telemetry of a real in-memory run, encoded as the roles publish it."""
+    from dectrig_net.cli import _setup
+    from dectrig_net.engine import simulate
+    from dectrig_net.transport import encode
+
+    setup = _setup("batch-reactor", None, duration)
+    out: list[bytes] = []
+
+    def observe(name: str, outs: list[Any]) -> None:
+        out.append(encode({"role": name, "obs": [o.body for o in outs]}))
+
+    simulate(setup, observe)
+    return out, setup.n
+
+
+def throughput(duration: float) -> dict[str, float]:
+    import rerun as rr
+
+    from dectrig_net.cli import _setup
+    from dectrig_net.transport import decode
+    from viz.blueprint import default_blueprint
+    from viz.recorder import Recorder, metadata
+    from viz.sinks import new_recording
+
+    msgs, n = payloads(duration)
+    setup = _setup("batch-reactor", None, duration)
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = new_recording("bench")
+        rec.set_sinks(rr.FileSink(str(Path(tmp) / "b.rrd")),
+                      default_blueprint=default_blueprint(n, False))
+        r = Recorder(setup)
+        r.log_static(rec, metadata(setup, "bench", "virtual"))
+        rows0 = r.rows
+        t0 = time.perf_counter()
+        for k, m in enumerate(msgs):
+            for body in decode(m)["obs"]:
+                r.add(body)
+            if k % 200 == 199:  # the logger flushes every 0.2 s of wall time; similar batches
+                r.flush(rec)
+        r.flush(rec)
+        rec.flush()
+        rec.disconnect()
+        dt = time.perf_counter() - t0
+    rows = r.rows - rows0
+    return {"messages": len(msgs), "rows": rows, "seconds": dt, "rows_per_s": rows / dt,
+            "messages_per_s": len(msgs) / dt}
+
+
+def timed_run(args: list[str], timeout: float = 600.0) -> tuple[float, dict[str, Any]]:
+    cmd = [sys.executable, "-m", "dectrig_net", "run", *args, "--json", "--quiet"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {err}")
+    return wall, json.loads(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="batch-reactor")
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+
+    tp = throughput(a.duration)
+    print(f"logger throughput: {tp['rows']} rows from {tp['messages']} messages in "
+          f"{tp['seconds']:.3f} s = {tp['rows_per_s']:,.0f} rows/s "
+          f"({tp['messages_per_s']:,.0f} messages/s)")
+
+    base = ["--duration", str(a.duration), a.scenario]
+    without: list[float] = []
+    with_: list[float] = []
+    run_without: list[float] = []
+    run_with: list[float] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(a.repeats):
+            w, s = timed_run([*base, "--no-viz"])
+            without.append(w)
+            run_without.append(float(s["wall_time"]))
+            w, s = timed_run([*base, "--record", str(Path(tmp) / f"r{k}.rrd")])
+            assert s["recording"]["complete"], s["recording"]
+            with_.append(w)
+            run_with.append(float(s["wall_time"]))
+            print(f"  repeat {k + 1}: command {without[-1]:.2f} s without, {with_[-1]:.2f} s "
+                  f"with the logger; run phase {run_without[-1]:.2f} s / {run_with[-1]:.2f} s")
+    m0, m1 = statistics.median(without), statistics.median(with_)
+    r0, r1 = statistics.median(run_without), statistics.median(run_with)
+    print(f"virtual-time run of {a.scenario}, {a.duration} plant s, median of {a.repeats}:")
+    print(f"  whole command: {m0:.2f} s without, {m1:.2f} s with the logger: ratio {m1 / m0:.3f}")
+    print(f"  run phase (summary wall_time): {r0:.2f} s / {r1:.2f} s: ratio {r1 / r0:.3f}")
+    print(f"  target <= 1.3: {'met' if m1 / m0 <= 1.3 else 'NOT met'} (whole command)")
+
+
+if __name__ == "__main__":
+    main()
