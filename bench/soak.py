@@ -82,6 +82,11 @@ def main(argv: list[str] | None = None) -> int:
         growth = "-" if a is None or b is None else f"{b - a:+d}"
         print(f"{name:<12} {a if a is not None else '-':>10} {b if b is not None else '-':>10} "
               f"{growth:>8}")
+    # A sensor keeps its transmission instants and values for its report (two Python
+    # floats in two lists: 64 bytes each): that part of the growth is the results.
+    for e in summary["sensors"]:
+        print(f"sensor/{e['index']}: {e['transmissions']} transmissions, "
+              f"results held {64 * e['transmissions'] // 1024} KiB")
     if args.json is not None:
         args.json.write_text(json.dumps({"pids": pids, "samples": samples, "wall": wall}))
     return 0

@@ -466,3 +466,96 @@ def test_a_hung_sensor_stops_the_run_with_a_partial_summary() -> None:
         print(f"sensor SIGSTOP detected after {latency:.2f} s (lease 3 s)")
         assert 1.5 < latency < 4.5
         run.assert_no_process_left()
+
+
+# --------------------------------------------------------------------------------------
+# 3. malformed and foreign messages on every key of the run
+# --------------------------------------------------------------------------------------
+
+
+def run_keys(n: int) -> list[str]:
+    roles = ["plant", "controller", *(f"sensor/{i}" for i in range(1, n + 1))]
+    keys = [f"net/{r}" for r in roles] + [f"clock/grant/{r}" for r in roles]
+    keys += ["clock/done"] + [f"ctl/{c}" for c in
+                              ("prepare", "ready", "start", "finish", "abort", "halt")]
+    keys += [f"report/{r}" for r in roles] + [f"telemetry/{r}" for r in roles]
+    keys += [f"status/{r}" for r in roles]
+    return keys
+
+
+def junk_payloads(rng: random.Random) -> list[bytes]:
+    """Everything a confused or hostile publisher might send. None carries the run's key
+    (it lives only in the run's environment), and several are otherwise well-formed."""
+    envelope = {"v": 1, "kind": "tx", "src": "sensor/1", "dst": "controller", "seq": 0,
+                "sent": 0.5, "deliver": 0.5, "body": {"index": 1, "value": 1.0, "t": 0.5}}
+    text = json.dumps(envelope).encode()
+    return [
+        bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 200))),  # random bytes
+        text[: rng.randint(1, len(text) - 1)],  # truncated
+        json.dumps({**envelope, "v": 2}).encode(),  # wrong schema version
+        text.replace(b"0.5", b"NaN", 1),  # NaN (not JSON; Python's json would read it)
+        text.replace(b"1.0", b"1e999", 1),  # inf through an overflowing literal
+        text.replace(b"1.0", b"Infinity", 1),
+        b'{"x": "' + b"a" * (2 << 20) + b'"}',  # oversized (2 MiB)
+        b"[" * 100_000 + b"]" * 100_000,  # nested too deeply for a recursive parser
+        text,  # a well-formed envelope, but foreign (no run key)
+        json.dumps({"step": 10**9, "t": 0.0, "expected": 0}).encode(),  # a grant
+        json.dumps({"name": "plant", "step": 1, "next_time": 0.0, "pending_min": None,
+                    "sent": {}, "halt": None, "tx": 0}).encode(),  # a Done
+        json.dumps({"t_end": 0.001, "clock": "virtual", "reason": "x"}).encode(),  # ctl
+        json.dumps({"role": "plant", "t": 0.0, "reason": "halt!"}).encode(),
+        b"", b"null", b"{}", b"[]", b"1",
+    ]
+
+
+class Flood(threading.Thread):
+    """Publishes junk on every key of a run until stopped (bounded in count and time)."""
+
+    def __init__(self, session: zenoh.Session, keys: list[str], seed: int = 5) -> None:
+        super().__init__(daemon=True)
+        self.session, self.keys = session, keys
+        self.rng = random.Random(seed)
+        self.payloads = junk_payloads(self.rng)
+        self.stop = threading.Event()
+        self.sent = 0
+
+    def run(self) -> None:
+        deadline = time.monotonic() + 120
+        while not self.stop.is_set() and time.monotonic() < deadline and self.sent < 200_000:
+            for key in self.keys:
+                for p in self.payloads:
+                    if len(p) > 100_000 and self.rng.random() < 0.9:
+                        continue  # the big ones now and then: enough to be seen
+                    try:
+                        self.session.put(key, p)
+                    except Exception:  # the run (and its router) may be gone
+                        return
+                    self.sent += 1
+            time.sleep(0.05)
+
+
+@pytest.mark.timeout(180)
+def test_malformed_messages_are_counted_ignored_and_change_nothing() -> None:
+    duration = 5.0
+    with started("batch-reactor", "--no-viz", "--json", "--duration", str(duration),
+                 names=ROLES4) as run:
+        # start at once: the junk must also meet the roles while they are being prepared
+        with watching(run) as w:
+            flood = Flood(w.session, run_keys(4))
+            flood.start()
+            try:
+                rc = run.wait(150)
+            finally:
+                flood.stop.set()
+                flood.join(10)
+        stderr = run.stderr()
+        assert rc == 0 and "Traceback" not in stderr, stderr
+        s = run.summary()
+    print(f"published {flood.sent} junk messages; counted: {s['malformed']}")
+    assert flood.sent > 1000
+    # every role and the supervisor saw junk, counted it, and ignored it
+    for role in ["plant", "controller", "sensor/1", "sensor/2", "sensor/3", "sensor/4",
+                 "supervisor"]:
+        assert s["malformed"].get(role, 0) > 0, (role, s["malformed"])
+    assert comparable(s) == comparable(simulated("batch-reactor", duration))
+    run.assert_no_process_left()
