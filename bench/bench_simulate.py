@@ -1,0 +1,86 @@
+"""Benchmark (issue 2, point 7): ``simulate`` against the solve_ivp code a user would write.
+
+Runs, in one process and side by side, ``dectrig_net.engine.simulate`` on
+batch-reactor for 10 s and ``bench/naive_reference.py`` (scipy solve_ivp with
+event functions, DOP853, rtol 1e-12) on the same scenario, then compares the
+event instants. Each is timed as the best of ``--repeat`` runs, since the
+machine is shared and the minimum is the least disturbed measurement.
+
+    .venv/bin/python bench/bench_simulate.py [--duration 10] [--repeat 3]
+
+Target of the issue: simulate >= 20x faster than the naive code, instants agreeing
+to 1e-6 s. It prints what it measures, whatever that is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from naive_reference import naive_decentralized
+
+from dectrig_net.engine import simulate
+from dectrig_net.roles import prepare
+from dectrig_net.scenario import load_scenario
+
+
+def best_of(repeat: int, fn: Any) -> tuple[float, Any]:
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="batch-reactor")
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+
+    setup = prepare(load_scenario(args.scenario), duration=args.duration)
+    sys_, d, init = setup.system, setup.design, setup.scenario.initial
+    x0 = np.array(init.x0, float)
+    xs0 = np.array(init.xs0 if init.xs0 is not None else init.x0, float)
+
+    t_sim, summary = best_of(args.repeat, lambda: simulate(setup))
+    t_naive, naive = best_of(
+        args.repeat,
+        lambda: naive_decentralized(sys_.A, sys_.B, sys_.K, d.w, d.T, x0, xs0, args.duration),
+    )
+
+    print(f"scenario {args.scenario}, {args.duration} s of plant time, best of {args.repeat}")
+    print(f"{'':>8} {'simulate':>10} {'naive':>10}")
+    print(f"{'wall s':>8} {t_sim:>10.4f} {t_naive:>10.4f}")
+    worst = 0.0
+    for e, ref in zip(summary["sensors"], naive, strict=True):
+        ours = np.array(e["times"])
+        theirs = np.array(ref)
+        same = ours.size == theirs.size
+        diff = float(np.max(np.abs(ours - theirs))) if same and ours.size else float("nan")
+        worst = max(worst, diff) if same else float("inf")
+        print(
+            f"sensor {e['index']}: transmissions {ours.size:>5} vs {theirs.size:>5}, "
+            f"max |dt| = {diff:.3e} s"
+        )
+    speedup = t_naive / t_sim
+    print(f"speed-up simulate / naive: {speedup:.2f}x (target >= 20x)")
+    print(f"worst instant disagreement: {worst:.3e} s (target <= 1e-6 s)")
+    print(
+        f"simulate: {summary['coordination']['rounds']} supersteps, "
+        f"{sum(e['transmissions'] for e in summary['sensors'])} transmissions, "
+        f"{1e6 * t_sim / summary['coordination']['rounds']:.1f} us per superstep"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,603 @@
+"""Issue 3, points 1-6: the networked testbed as real OS processes over zenoh.
+
+Every test here starts real processes (a router and one per role) through the
+CLI, as users do. They are slow (each ``dectrig run`` costs about 6 s of
+start-up on a 2-core machine), so durations are shortened where the point
+does not need the full 10 s; each shortening says why it suffices. Networked
+results are cached per argument list so that a run one test made can serve as
+the "alone" reference of another (points 5 and 6).
+
+Always ``--no-viz``: the logger is not under test here.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import simulated
+
+from dectrig_net.links import Link, ge_stationary_loss
+from dectrig_net.scenario import Jitter, LinkSpec, Loss
+
+# Instants: the spec's tolerance for run vs simulate.
+INSTANT_TOL = 1e-9
+
+# --------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "dectrig_net", *args]
+
+
+@functools.cache
+def networked(*args: str, timeout: float = 240.0) -> dict[str, Any]:
+    """``dectrig run ARGS --no-viz --json`` as a process; cached per argument list."""
+    proc = subprocess.run(
+        cli("run", *args, "--no-viz", "--json"), capture_output=True, text=True, timeout=timeout
+    )
+    assert proc.returncode == 0, f"dectrig run {' '.join(args)} failed:\n{proc.stderr}"
+    return json.loads(proc.stdout)
+
+
+def run_many_at_once(*arglists: tuple[str, ...], timeout: float = 240.0) -> list[dict[str, Any]]:
+    procs = [
+        subprocess.Popen(
+            cli("run", *a, "--no-viz", "--json"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for a in arglists
+    ]
+    outs = []
+    for p, a in zip(procs, arglists, strict=True):
+        out, err = p.communicate(timeout=timeout)
+        assert p.returncode == 0, f"dectrig run {' '.join(a)} failed:\n{err}"
+        outs.append(json.loads(out))
+    return outs
+
+
+def assert_same_run(got: dict[str, Any], ref: dict[str, Any], *, tol: float) -> None:
+    """Same transmissions (counts, instants within ``tol``), updates, link stats and V."""
+    assert got["scenario"] == ref["scenario"] and got["duration"] == ref["duration"]
+    assert got["stopped"] == ref["stopped"]
+    for g, r in zip(got["sensors"], ref["sensors"], strict=True):
+        assert g["index"] == r["index"]
+        assert g["transmissions"] == r["transmissions"], f"sensor {g['index']}"
+        np.testing.assert_allclose(g["times"], r["times"], rtol=0, atol=tol)
+        assert g["w"] == pytest.approx(r["w"], abs=1e-15)
+        assert g["T"] == pytest.approx(r["T"], abs=1e-15)
+    assert got["controller_updates"] == ref["controller_updates"]
+    for g, r in zip(got.get("updates", []), ref.get("updates", []), strict=True):
+        assert g["time"] == pytest.approx(r["time"], abs=tol)
+        np.testing.assert_allclose(g["w"], r["w"], rtol=1e-12)
+        np.testing.assert_allclose(g["T"], r["T"], rtol=1e-12)
+    assert got["V_end"] == pytest.approx(ref["V_end"], rel=1e-9, abs=1e-300)
+    for name, r in ref["links"].items():
+        g = got["links"][name]
+        assert (g["sent"], g["delivered"], g["dropped"]) == (
+            r["sent"],
+            r["delivered"],
+            r["dropped"],
+        ), name
+        assert g["mean_latency"] == pytest.approx(r["mean_latency"], abs=1e-12), name
+        assert g["max_latency"] == pytest.approx(r["max_latency"], abs=1e-12), name
+
+
+def sensor_times(summary: dict[str, Any]) -> list[list[float]]:
+    return [s["times"] for s in summary["sensors"]]
+
+
+# -- processes, read from /proc ---------------------------------------------------------
+
+
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """(state, ppid) of a process, or None if it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    # The command name is in parentheses and may contain spaces: split after the last ')'.
+    rest = stat[stat.rindex(")") + 2 :].split()
+    return rest[0], int(rest[1])
+
+
+def _cmdline(pid: int) -> list[str]:
+    try:
+        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except (FileNotFoundError, ProcessLookupError):
+        return []
+    return [a.decode(errors="replace") for a in raw.split(b"\0") if a]
+
+
+def children_of(pid: int) -> dict[int, list[str]]:
+    out = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            st = _proc_stat(int(entry))
+            if st is not None and st[1] == pid and st[0] != "Z":
+                out[int(entry)] = _cmdline(int(entry))
+    return out
+
+
+def processes_mentioning(text: str) -> dict[int, list[str]]:
+    """Live (non-zombie) processes whose command line contains ``text``."""
+    out = {}
+    me = os.getpid()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) != me:
+            cmd = _cmdline(int(entry))
+            st = _proc_stat(int(entry))
+            if st is not None and st[0] != "Z" and any(text in a for a in cmd):
+                out[int(entry)] = cmd
+    return out
+
+
+def role_of(cmd: list[str]) -> str:
+    """'router', 'plant', 'controller' or 'sensor/I' from a dectrig command line."""
+    i = cmd.index("dectrig_net") + 1
+    name = cmd[i]
+    if name == "sensor":
+        return f"sensor/{cmd[cmd.index('--index') + 1]}"
+    return name
+
+
+def wait_for_children(pid: int, count: int, timeout: float = 30.0) -> dict[int, list[str]]:
+    deadline = time.monotonic() + timeout
+    kids: dict[int, list[str]] = {}
+    while time.monotonic() < deadline:
+        kids = {p: c for p, c in children_of(pid).items() if "dectrig_net" in c}
+        if len(kids) >= count:
+            return kids
+        time.sleep(0.05)
+    raise AssertionError(f"only {len(kids)} of {count} children appeared: {kids}")
+
+
+def run_id_of(kids: dict[int, list[str]]) -> str:
+    ids = {c[c.index("--run-id") + 1] for c in kids.values() if "--run-id" in c}
+    assert len(ids) == 1, ids
+    return ids.pop()
+
+
+def assert_nothing_left(pids: list[int], run_id: str, timeout: float = 5.0) -> None:
+    """Every process of the run is gone (by pid, and by the run id in any command line)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        alive = [p for p in pids if (st := _proc_stat(p)) is not None and st[0] != "Z"]
+        stray = processes_mentioning(run_id)
+        if not alive and not stray:
+            return
+        if time.monotonic() > deadline:
+            raise AssertionError(f"left behind: pids {alive}, by run id {stray}")
+        time.sleep(0.05)
+
+
+def start_launcher(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        cli("run", *args, "--no-viz", "--json"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+# Role processes of batch-reactor: the router plus plant, controller, 4 sensors.
+BATCH_PROCS = 7
+
+# --------------------------------------------------------------------------------------
+# 1. Ideal network, virtual clock: run == simulate
+# --------------------------------------------------------------------------------------
+
+# batch-reactor runs its full 10 s. nonlinear is shortened to 3 s: its sensor 1 fires
+# every ~4 ms, so 3 s already holds ~700 transmissions and ~3000 supersteps, plenty to
+# expose any ordering or transport difference, and the full run would cost ~4x more
+# wall time. nonlinear-updates runs its full 10 s so that all of its ~17 controller
+# updates (parameter messages to the sensors) are compared too.
+IDEAL = [("batch-reactor", None), ("nonlinear", 3.0), ("nonlinear-updates", None)]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize(("name", "duration"), IDEAL, ids=[n for n, _ in IDEAL])
+def test_ideal_virtual_run_equals_simulate(name: str, duration: float | None) -> None:
+    args = (name,) if duration is None else (name, "--duration", str(duration))
+    got = networked(*args)
+    ref = simulated(name, duration)
+    assert got["clock"] == "virtual"
+    assert sum(s["transmissions"] for s in got["sensors"]) > 100
+    assert_same_run(got, ref, tol=INSTANT_TOL)
+    # Coordination traffic is counted apart from the sensors' transmissions.
+    assert got["coordination"]["rounds"] == ref["coordination"]["rounds"]
+    assert got["coordination"]["messages"] > 0
+    assert all(v == 0 for v in got["malformed"].values())
+
+
+# --------------------------------------------------------------------------------------
+# 2. Impaired links: reproducible, equal to simulate, drop rates as modelled
+# --------------------------------------------------------------------------------------
+
+SEED = 7
+JITTER = '{ dist = "uniform", low = 0.0, high = 0.0005 }'
+BERNOULLI_P = 0.05
+GE = Loss(model="gilbert-elliott", p_gb=0.02, p_bg=0.25, loss_good=0.01, loss_bad=0.6)
+GE_TOML = (
+    f'{{ model = "gilbert-elliott", p_gb = {GE.p_gb}, p_bg = {GE.p_bg}, '
+    f"loss_good = {GE.loss_good}, loss_bad = {GE.loss_bad} }}"
+)
+# 2 ms latency + uniform jitter on every link; a per-sensor entry replaces the shared
+# link, so sensors 1 and 2 repeat latency and jitter next to their loss model.
+IMPAIRED_SET = [
+    "network.sensor_to_controller.latency=0.002",
+    f"network.sensor_to_controller.jitter={JITTER}",
+    "network.controller_to_plant.latency=0.002",
+    f"network.controller_to_plant.jitter={JITTER}",
+    "network.sensor_to_controller.per_sensor.1.latency=0.002",
+    f"network.sensor_to_controller.per_sensor.1.jitter={JITTER}",
+    f'network.sensor_to_controller.per_sensor.1.loss={{ model = "bernoulli", p = {BERNOULLI_P} }}',
+    "network.sensor_to_controller.per_sensor.2.latency=0.002",
+    f"network.sensor_to_controller.per_sensor.2.jitter={JITTER}",
+    f"network.sensor_to_controller.per_sensor.2.loss={GE_TOML}",
+]
+# 3 s of batch-reactor: ~400 transmissions, a few dozen of them dropped, every link
+# exercised with latency and jitter; enough for the determinism claim, which is
+# all-or-nothing. The drop *rates* are checked on a much longer stream below.
+IMPAIRED_ARGS = (
+    "batch-reactor",
+    "--duration",
+    "3",
+    "--seed",
+    str(SEED),
+    *(x for kv in IMPAIRED_SET for x in ("--set", kv)),
+)
+
+
+def impaired_simulated() -> dict[str, Any]:
+    from dectrig_net.engine import simulate
+    from dectrig_net.roles import prepare
+    from dectrig_net.scenario import apply_overrides, load_scenario
+
+    scn = apply_overrides(load_scenario("batch-reactor"), IMPAIRED_SET)
+    return simulate(prepare(scn, duration=3.0, seed=SEED))
+
+
+@pytest.mark.timeout(300)
+def test_impaired_runs_are_identical_and_equal_simulate() -> None:
+    first = networked(*IMPAIRED_ARGS)
+    second = subprocess.run(
+        cli("run", *IMPAIRED_ARGS, "--no-viz", "--json"),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert second.returncode == 0, second.stderr
+    again = json.loads(second.stdout)
+    # Two runs: identical to the bit (everything but wall-clock measurements).
+    strip = ("wall_time",)
+    assert {k: v for k, v in first.items() if k not in strip} == {
+        k: v for k, v in again.items() if k not in strip
+    }
+    ref = impaired_simulated()
+    assert_same_run(first, ref, tol=INSTANT_TOL)
+    links = first["links"]
+    # The impairments really acted: losses on the two lossy sensors only, and latency.
+    assert links["sensor_to_controller/1"]["dropped"] > 0
+    assert links["sensor_to_controller/2"]["dropped"] > 0
+    assert links["sensor_to_controller/3"]["dropped"] == 0
+    for name in ("sensor_to_controller/3", "controller_to_plant"):
+        assert 0.002 <= links[name]["mean_latency"] <= links[name]["max_latency"] <= 0.0025 + 1e-6
+
+
+# Drop rates over a long stream. The long run is the link model itself
+# (dectrig_net.links.Link.transmit, the only code that decides a loss in both
+# simulate and run; the test above shows the networked run takes exactly its
+# decisions), driven for 200 000 messages with the same spec and seed-derived
+# stream as the run's sensor links. A 10 s networked run sends only ~350 messages
+# per sensor, too few for a 3-sigma check of a Gilbert-Elliott chain to mean much.
+LONG_RUN = 200_000
+
+
+def _drop_fraction(spec: LinkSpec, name: str) -> float:
+    link = Link(name, spec, SEED)
+    t = 0.0
+    for _ in range(LONG_RUN):
+        link.transmit(t)
+        t += 0.01
+    assert link.stats.sent == LONG_RUN
+    return link.stats.dropped / LONG_RUN
+
+
+def ge_sample_mean_sigma(loss: Loss, n: int) -> float:
+    """Standard deviation of the drop fraction of n messages of a stationary GE chain.
+
+    The loss indicators are correlated through the hidden state, so the binomial
+    sqrt(r (1 - r) / n) is too small. With lambda = 1 - p_gb - p_bg (the chain's
+    second eigenvalue) Cov(L_0, L_k) = pi_g pi_b (loss_bad - loss_good)^2 lambda^k
+    for k >= 1, and the variance of the mean is, to O(1/n^2),
+    [r (1 - r) + 2 pi_g pi_b (loss_bad - loss_good)^2 lambda / (1 - lambda)] / n.
+    """
+    r = ge_stationary_loss(loss)
+    pi_b = loss.p_gb / (loss.p_gb + loss.p_bg)
+    lam = 1.0 - loss.p_gb - loss.p_bg
+    burst = 2.0 * pi_b * (1.0 - pi_b) * (loss.loss_bad - loss.loss_good) ** 2 * lam / (1.0 - lam)
+    return math.sqrt((r * (1.0 - r) + burst) / n)
+
+
+@pytest.mark.timeout(120)
+def test_drop_rates_match_the_models_within_3_sigma() -> None:
+    jitter = Jitter(dist="uniform", low=0.0, high=0.0005)
+    bern = LinkSpec(latency=0.002, jitter=jitter, loss=Loss(model="bernoulli", p=BERNOULLI_P))
+    frac = _drop_fraction(bern, "sensor_to_controller/1")
+    sigma = math.sqrt(BERNOULLI_P * (1 - BERNOULLI_P) / LONG_RUN)
+    assert abs(frac - BERNOULLI_P) <= 3 * sigma, (frac, BERNOULLI_P, sigma)
+
+    ge = LinkSpec(latency=0.002, jitter=jitter, loss=GE)
+    frac = _drop_fraction(ge, "sensor_to_controller/2")
+    rate = ge_stationary_loss(GE)
+    sigma = ge_sample_mean_sigma(GE, LONG_RUN)
+    # The burst term matters: it more than doubles sigma for these parameters.
+    assert sigma > 1.5 * math.sqrt(rate * (1 - rate) / LONG_RUN)
+    assert abs(frac - rate) <= 3 * sigma, (frac, rate, sigma)
+
+
+@pytest.mark.timeout(60)
+def test_ge_sigma_formula_matches_the_spread_of_many_runs() -> None:
+    """The variance formula used above, checked against the spread of 400 short chains."""
+    n, reps = 2_000, 400
+    fracs = []
+    for k in range(reps):
+        link = Link(f"check/{k}", LinkSpec(loss=GE), SEED)
+        for _ in range(200):  # burn-in: the chain starts in the good state
+            link.transmit(0.0)
+        link.stats.dropped = link.stats.sent = 0
+        for _ in range(n):
+            link.transmit(0.0)
+        fracs.append(link.stats.dropped / n)
+    spread = float(np.std(fracs, ddof=1))
+    # The sample std of 400 values is within ~10 % of the truth (95 %); allow 20 %.
+    assert spread == pytest.approx(ge_sample_mean_sigma(GE, n), rel=0.2)
+
+
+# --------------------------------------------------------------------------------------
+# 3. Real-time clock
+# --------------------------------------------------------------------------------------
+
+# 3 plant seconds: the simulated V falls to ~5e-9 V(0) by then (checked below), far
+# under the 1e-6 V(0) the point asks for, while a longer run would only add wall time
+# (12 s of it per 3 plant s at speed 0.25).
+RT_DURATION = 3.0
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("speed", [1.0, 0.25])
+def test_realtime_batch_reactor(speed: float) -> None:
+    ref = simulated("batch-reactor", RT_DURATION)
+    assert ref["V_end"] < 1e-7 * ref["V0"]  # the duration leaves a wide margin
+    got = networked(
+        "batch-reactor",
+        "--clock",
+        "realtime",
+        "--speed",
+        str(speed),
+        "--duration",
+        str(RT_DURATION),
+    )
+    assert got["clock"] == "realtime" and got["stopped"] is None
+    for s in got["sensors"]:
+        d = np.diff(s["times"])
+        assert s["transmissions"] > 10
+        assert np.all(d >= s["T"]), (s["index"], float(d.min()), s["T"])
+    total = sum(s["transmissions"] for s in got["sensors"])
+    total_ref = sum(s["transmissions"] for s in ref["sensors"])
+    assert abs(total - total_ref) <= 0.15 * total_ref, (total, total_ref)
+    for s, r in zip(got["sensors"], ref["sensors"], strict=True):
+        assert abs(s["transmissions"] - r["transmissions"]) <= 0.15 * r["transmissions"]
+    assert got["V_end"] < 1e-6 * got["V0"], got["V_end"] / got["V0"]
+    # The measured middleware latency is reported per link.
+    assert got["links"]["controller_to_plant"]["transport_mean"] > 0
+
+
+# --------------------------------------------------------------------------------------
+# 4. Processes: one per role, none left behind
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(120)
+def test_every_role_is_its_own_process_and_none_is_left() -> None:
+    launcher = start_launcher("batch-reactor", "--duration", "2")
+    kids = wait_for_children(launcher.pid, BATCH_PROCS)
+    out, err = launcher.communicate(timeout=90)
+    assert launcher.returncode == 0, err
+    roles = sorted(role_of(c) for c in kids.values())
+    assert roles == sorted(
+        ["router", "plant", "controller", "sensor/1", "sensor/2", "sensor/3", "sensor/4"]
+    )
+    pids = list(kids)
+    assert len(set(pids)) == BATCH_PROCS and launcher.pid not in pids
+    assert json.loads(out)["sensors"][0]["transmissions"] > 0
+    assert_nothing_left(pids, run_id_of(kids))
+
+
+@pytest.mark.timeout(60)
+def test_router_that_cannot_listen_fails_cleanly() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        t0 = time.monotonic()
+        launcher = start_launcher("batch-reactor", "--listen", f"tcp/127.0.0.1:{port}")
+        _, err = launcher.communicate(timeout=40)
+    assert launcher.returncode == 1, err
+    assert "router" in err and "Traceback" not in err
+    assert time.monotonic() - t0 < 30
+    # No role was started without a router, and the router itself is gone.
+    assert not processes_mentioning(f"tcp/127.0.0.1:{port}")
+
+
+BROKEN_FACTORY = textwrap.dedent(
+    """
+    import sys
+
+    from dectrig_net.examples import cubic_example
+
+
+    def factory(**kwargs):
+        # Only the process of sensor 2 fails: the launcher itself and the other roles
+        # build the system normally.
+        argv = sys.argv
+        if "sensor" in argv and argv[argv.index("--index") + 1] == "2":
+            raise RuntimeError("sensor 2 cannot start here")
+        return cubic_example(**kwargs)
+    """
+)
+
+
+@pytest.mark.timeout(120)
+def test_role_that_cannot_start_fails_cleanly(tmp_path: Path) -> None:
+    (tmp_path / "broken_role_factory.py").write_text(BROKEN_FACTORY)
+    scenario = tmp_path / "s.toml"
+    text = (Path(__file__).parents[1] / "dectrig_net/builtins/nonlinear.toml").read_text()
+    scenario.write_text(
+        text.replace("dectrig_net.examples:cubic_example", "broken_role_factory:factory")
+    )
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    launcher = subprocess.Popen(
+        cli("run", str(scenario), "--no-viz", "--json", "--duration", "1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    kids = wait_for_children(launcher.pid, 4)  # router, plant, controller, sensor/1 at least
+    run_id = run_id_of(kids)
+    pids = list(kids)
+    t0 = time.monotonic()
+    _, err = launcher.communicate(timeout=60)
+    assert launcher.returncode == 1, err
+    assert "sensor/2" in err and "Traceback" not in err.split("error: run failed")[-1]
+    # The issue's promise: a clear error naming the missing role within 15 s (+ shutdown).
+    assert time.monotonic() - t0 < 15 + 10
+    assert_nothing_left(pids, run_id)
+
+
+@pytest.mark.timeout(120)
+def test_role_killed_mid_run_fails_cleanly() -> None:
+    launcher = start_launcher("batch-reactor")  # 10 s: still running when the kill comes
+    kids = wait_for_children(launcher.pid, BATCH_PROCS)
+    run_id = run_id_of(kids)
+    # Let the run get going (start-up takes a few seconds), then kill the plant outright:
+    # a run cannot go on without it (a lost sensor may be tolerated; that is not this test).
+    time.sleep(8.0)
+    victim = next(p for p, c in kids.items() if role_of(c) == "plant")
+    assert launcher.poll() is None, "the run ended before the kill: make it longer"
+    os.kill(victim, signal.SIGKILL)
+    _, err = launcher.communicate(timeout=60)
+    assert launcher.returncode == 1, err
+    assert "plant" in err
+    assert_nothing_left(list(kids), run_id)
+
+
+@pytest.mark.timeout(120)
+def test_sigint_stops_the_run_within_5_s() -> None:
+    launcher = start_launcher("batch-reactor")
+    kids = wait_for_children(launcher.pid, BATCH_PROCS)
+    run_id = run_id_of(kids)
+    time.sleep(7.0)  # mid-run: roles up, coordinator granting supersteps
+    assert launcher.poll() is None
+    t0 = time.monotonic()
+    launcher.send_signal(signal.SIGINT)
+    _, err = launcher.communicate(timeout=30)
+    elapsed = time.monotonic() - t0
+    assert elapsed < 5.0, f"launcher took {elapsed:.2f} s to exit after SIGINT"
+    assert launcher.returncode == 130, err
+    assert_nothing_left(list(kids), run_id)
+
+
+# --------------------------------------------------------------------------------------
+# 5. Two runs at once
+# --------------------------------------------------------------------------------------
+
+NONLINEAR_ARGS = ("nonlinear", "--duration", "3.0")
+
+
+@pytest.mark.timeout(360)
+def test_two_runs_at_once_equal_each_alone() -> None:
+    # Two different scenarios, so crosstalk would show as a difference; the "alone"
+    # references are the runs of points 1 and 2 (run again here if not cached).
+    alone_a = networked(*IMPAIRED_ARGS)
+    alone_b = networked(*NONLINEAR_ARGS)
+    both_a, both_b = run_many_at_once(IMPAIRED_ARGS, NONLINEAR_ARGS)
+    strip = ("wall_time",)
+    for both, alone in ((both_a, alone_a), (both_b, alone_b)):
+        assert {k: v for k, v in both.items() if k not in strip} == {
+            k: v for k, v in alone.items() if k not in strip
+        }
+
+
+# --------------------------------------------------------------------------------------
+# 6. Roles started by hand against a router
+# --------------------------------------------------------------------------------------
+
+# 2 s of batch-reactor (~260 transmissions): the point is the wiring of per-role
+# commands, not the length of the run.
+MANUAL_DURATION = "2"
+
+
+@pytest.mark.timeout(180)
+def test_roles_by_hand_equal_dectrig_run() -> None:
+    reference = networked("batch-reactor", "--duration", MANUAL_DURATION)
+    run_id = f"by-hand-{os.getpid()}"
+    started: list[subprocess.Popen[str]] = []
+    router = subprocess.Popen(
+        cli("router", "--listen", "tcp/127.0.0.1:0"), stdout=subprocess.PIPE, text=True
+    )
+    started.append(router)
+    try:
+        assert router.stdout is not None
+        endpoint = router.stdout.readline().strip()
+        assert endpoint.startswith("tcp/127.0.0.1:"), endpoint
+        common = ["batch-reactor", "--connect", endpoint, "--run-id", run_id]
+        common += ["--duration", MANUAL_DURATION]
+        roles = [cli("plant", *common), cli("controller", *common)]
+        roles += [cli("sensor", *common, "--index", str(i)) for i in range(1, 5)]
+        for argv in roles:
+            started.append(subprocess.Popen(argv, stderr=subprocess.PIPE, text=True))
+        sup = subprocess.run(
+            cli("supervise", *common, "--json"), capture_output=True, text=True, timeout=120
+        )
+        assert sup.returncode == 0, sup.stderr
+        got = json.loads(sup.stdout)
+        # The roles end by themselves when the supervisor finishes the run.
+        for p in started[1:]:
+            p.wait(timeout=20)
+            assert p.returncode == 0
+    finally:
+        for p in started:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in started:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    assert router.returncode is not None
+    strip = ("wall_time",)
+    assert {k: v for k, v in got.items() if k not in strip} == {
+        k: v for k, v in reference.items() if k not in strip
+    }
+    assert_same_run(got, simulated("batch-reactor", float(MANUAL_DURATION)), tol=INSTANT_TOL)
+    assert not processes_mentioning(run_id)
