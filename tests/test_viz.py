@@ -107,7 +107,10 @@ def test_inspect_equals_run_json(which: str, request: pytest.FixtureRequest) -> 
 
 # -- 2. SIGTERM of the launcher halfway -----------------------------------------------------
 @pytest.mark.timeout(180)
-def test_sigterm_halfway_leaves_a_valid_recording(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_stopped_launcher_leaves_a_valid_recording(tmp_path: Path, sig: int) -> None:
+    """SIGTERM: the launcher aborts the run in order. SIGKILL: nothing runs in the launcher,
+    the logger sees the supervisor's token vanish and still finalises its file."""
     rrd = tmp_path / "cut.rrd"
     proc = subprocess.Popen(
         [PY, "-m", "dectrig_net", "run", "batch-reactor", "--duration", "60", "--quiet",
@@ -128,8 +131,13 @@ def test_sigterm_halfway_leaves_a_valid_recording(tmp_path: Path) -> None:
         found = subprocess.run(["pgrep", "-af", str(rrd)], capture_output=True, text=True)
         argv = found.stdout.split()
         run_id = argv[argv.index("--run-id") + 1]
-        proc.send_signal(signal.SIGTERM)  # the launcher only, as a service manager would
+        proc.send_signal(sig)  # the launcher only, as a service manager would
         _, err = proc.communicate(timeout=30)
+        deadline = time.monotonic() + 30  # after SIGKILL the children leave on their own
+        while time.monotonic() < deadline:
+            if subprocess.run(["pgrep", "-f", run_id], capture_output=True).returncode != 0:
+                break
+            time.sleep(0.2)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
