@@ -375,3 +375,41 @@ def test_recording_without_footer_reads_with_warning(tmp_path: Path) -> None:
         e["transmissions"] for e in ref["sensors"]]
     assert insp["V0"] == ref["V0"]
 
+
+
+def listening(port: int) -> list[str]:
+    """Local addresses listening on ``port`` (from /proc/net/tcp{,6})."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.rsplit(":", 1)
+            if state == "0A" and int(p, 16) == port:
+                found.append(addr)
+    return found
+
+
+@pytest.mark.timeout(60)
+def test_live_server_binds_loopback_only(tmp_path: Path) -> None:
+    import rerun.blueprint as rrb
+
+    from viz.sinks import free_loopback_port, new_recording, open_sinks
+
+    port = free_loopback_port()
+    rec = new_recording("serve-test")
+    sinks = open_sinks(rec, record=tmp_path / "s.rrd", serve=True, port=port,
+                       blueprint=rrb.Blueprint(rrb.TimeSeriesView(origin="/V")))
+    try:
+        deadline = time.monotonic() + 10
+        while not listening(port) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        addrs = listening(port)
+        assert addrs, "the server is not listening"
+        assert set(addrs) == {"0100007F"}, addrs  # 127.0.0.1 only, never 0.0.0.0 or ::
+        assert sinks.url == f"rerun+http://127.0.0.1:{port}/proxy"
+    finally:
+        rec.disconnect()
