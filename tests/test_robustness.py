@@ -29,7 +29,7 @@ import pytest
 import zenoh
 from conftest import simulated
 
-from dectrig_net.transport import make_config, namespace_for
+from dectrig_net.transport import make_config, namespace_for, open_router
 
 ROOT = Path(__file__).resolve().parent.parent
 # Fields of a summary that legitimately differ between two runs of the same seed.
@@ -559,3 +559,143 @@ def test_malformed_messages_are_counted_ignored_and_change_nothing() -> None:
         assert s["malformed"].get(role, 0) > 0, (role, s["malformed"])
     assert comparable(s) == comparable(simulated("batch-reactor", duration))
     run.assert_no_process_left()
+
+
+# --------------------------------------------------------------------------------------
+# 5. isolation: two runs at once, foreign zenoh sessions on the same key names
+# 6. exposure: nothing listens beyond 127.0.0.1
+# --------------------------------------------------------------------------------------
+
+
+def assert_loopback_only(pids: list[int]) -> list[tuple[int, str, str, int]]:
+    socks = listening_sockets(pids)
+    for pid, table, addr, port in socks:
+        assert addr in ("127.0.0.1", "::ffff:127.0.0.1"), (pid, cmdline(pid), table, addr, port)
+    return socks
+
+
+@pytest.mark.timeout(180)
+def test_two_runs_and_foreign_sessions_do_not_interfere() -> None:
+    duration = 4.0
+    with started("batch-reactor", "--no-viz", "--json", "--duration", str(duration),
+                 names=ROLES4) as a, started("batch-reactor", "--no-viz", "--json",
+                                             "--duration", str(duration), names=ROLES4) as b:
+        assert a.run_id() != b.run_id()
+        keys = run_keys(4)
+        # (1) a client on run a's router publishing on the bare key names, and on run b's
+        #     namespace (which lives on another router); (2) a foreign router with a peer
+        #     publishing on run b's exact keys, namespace included.
+        bare = zenoh.open(make_config("client", connect=[a.router_endpoint()]))
+        other_ns = zenoh.open(make_config("client", connect=[a.router_endpoint()],
+                                          namespace=namespace_for(b.run_id())))
+        router, locators = open_router()
+        peer = zenoh.open(make_config("peer", connect=locators,
+                                      namespace=namespace_for(b.run_id())))
+        floods = [Flood(sess, keys, seed) for seed, sess in enumerate((bare, other_ns, peer))]
+        for f in floods:
+            f.start()
+        try:
+            # exposure, while everything runs: every process of both runs, and our own router
+            pids = [a.proc.pid, b.proc.pid, *a.scan().values(), *b.scan().values()]
+            socks = assert_loopback_only(pids)
+            assert {p for p, *_ in socks} >= {a.scan()["router"], b.scan()["router"]}
+            rcs = [a.wait(150), b.wait(150)]
+        finally:
+            for f in floods:
+                f.stop.set()
+            for f in floods:
+                f.join(10)
+            for sess in (bare, other_ns, peer, router):
+                sess.close()
+        assert rcs == [0, 0], (a.stderr(), b.stderr())
+        assert all(f.sent > 100 for f in floods)
+        expected = comparable(simulated("batch-reactor", duration))
+        for run in (a, b):
+            s = run.summary()
+            assert comparable(s) == expected
+            # nothing foreign even reached the roles
+            assert not any(s["malformed"].values()), s["malformed"]
+            run.assert_no_process_left()
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.mark.timeout(120)
+def test_an_explicit_listen_endpoint_is_the_only_one() -> None:
+    port = _free_port()
+    with started("batch-reactor", "--no-viz", "--json", "--duration", "2",
+                 "--listen", f"tcp/127.0.0.1:{port}", names=ROLES4) as run:
+        pids = [run.proc.pid, *run.scan().values()]
+        socks = assert_loopback_only(pids)
+        assert [(t, a, p) for _pid, t, a, p in socks if t.startswith("tcp")] == [
+            ("tcp", "127.0.0.1", port)
+        ]
+        assert run.wait(90) == 0, run.stderr()
+        run.assert_no_process_left()
+
+
+# --------------------------------------------------------------------------------------
+# 8. however a run ends, no process of it remains
+# --------------------------------------------------------------------------------------
+
+HALT = ["--set", "run.accumulation_events=3", "--set", "run.accumulation_window=0.1"]
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("how", ["completion", "halt", "ctrl-c", "sigterm", "launcher-sigkill"])
+def test_no_process_remains_however_the_run_ends(how: str) -> None:
+    duration = {"completion": "2", "halt": "5"}.get(how, "60")
+    extra = HALT if how == "halt" else []
+    with started("batch-reactor", "--no-viz", "--json", "--duration", duration, *extra,
+                 names=ROLES4) as run:
+        if how in ("ctrl-c", "sigterm", "launcher-sigkill"):
+            with watching(run) as w:
+                w.wait_steps(300)
+                sig = {"ctrl-c": signal.SIGINT, "sigterm": signal.SIGTERM}.get(how,
+                                                                               signal.SIGKILL)
+                run.scan()  # remember every process before the launcher goes
+                os.kill(run.proc.pid, sig)
+                rc = run.wait(60)
+        else:
+            rc = run.wait(90)
+        stderr = run.stderr()
+        assert "Traceback" not in stderr, stderr
+        expected = {"completion": 0, "halt": 1, "ctrl-c": 130, "sigterm": 143,
+                    "launcher-sigkill": -9}[how]
+        assert rc == expected, stderr
+        if how == "halt":
+            assert "accumulates" in run.summary()["stopped"]["reason"]
+        if how == "ctrl-c":
+            assert "error: interrupted; every process of the run was stopped" in stderr
+        if how == "sigterm":
+            assert "error: terminated; every process of the run was stopped" in stderr
+        # a SIGKILLed launcher cannot clean up: the router watches its parent, the roles
+        # the supervisor's liveliness token
+        run.assert_no_process_left(timeout=15.0 if how == "launcher-sigkill" else 5.0)
+
+
+@pytest.mark.timeout(60)
+def test_a_router_that_cannot_listen_fails_cleanly() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        run = Run(["batch-reactor", "--no-viz", "--json", "--listen", f"tcp/127.0.0.1:{port}"])
+        try:
+            deadline = time.monotonic() + 50
+            while run.proc.poll() is None and time.monotonic() < deadline:
+                run.scan()
+                time.sleep(0.01)
+            rc = run.wait(10)
+            stderr = run.stderr()
+            assert rc == 1 and "Traceback" not in stderr, stderr
+            assert "error: run failed: the router could not start" in stderr, stderr
+            assert {role for role, _ in run.seen.values()} <= {"router"}
+            for pid, (_role, start) in run.seen.items():
+                assert start_time(pid) != start or proc_state(pid) in (None, "Z")
+        finally:
+            run.kill()
