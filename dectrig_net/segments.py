@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.polynomial import chebyshev as C
@@ -27,6 +28,13 @@ _XI = np.cos(np.pi * (np.arange(NODES)[::-1] + 0.5) / NODES)
 _TO_COEFFS = np.linalg.inv(C.chebvander(_XI, NODES - 1))
 # Grid on which sign changes are looked for before polishing with brentq.
 _SCAN = 96
+# The fast single-component search scans a fixed grid over the whole segment, so the
+# values there are one matrix product per segment instead of a Clenshaw recurrence
+# over a fresh grid per search. 128 intervals: finer than the h / 96 promised below.
+_FIXED_SCAN = 128
+_FIXED_XI = np.linspace(-1.0, 1.0, _FIXED_SCAN + 1)
+_FIXED_S = 0.5 * (_FIXED_XI + 1.0)  # fractions of the segment
+_FIXED_MAT = C.chebvander(_FIXED_XI, NODES - 1)  # (grid, NODES): values = mat @ coeffs
 
 
 def node_offsets(h: float) -> Vector:
@@ -66,6 +74,27 @@ class Segment:
     def component(self, k: int) -> Segment:
         """The same segment restricted to row k (a 1-component segment)."""
         return Segment(self.t0, self.h, (self.comps[k],), self.coeffs[k : k + 1])
+
+    @cached_property
+    def rows(self) -> list[list[float]]:
+        """The coefficients as Python floats, for scalar evaluation without numpy overhead."""
+        return self.coeffs.tolist()
+
+    @cached_property
+    def scan(self) -> tuple[Vector, Matrix]:
+        """Times of the fixed scan grid and the carried components' values there."""
+        return self.t0 + self.h * _FIXED_S, self.coeffs @ _FIXED_MAT.T
+
+    def value(self, k: int, t: float) -> float:
+        """Row k at a scalar t: the same Clenshaw recurrence, operation for operation,
+        as ``numpy.polynomial.chebyshev.chebval``, so the same float as ``self(t)[k]``."""
+        c = self.rows[k]
+        x = 2.0 * (t - self.t0) / self.h - 1.0
+        x2 = 2 * x
+        c0, c1 = c[-2], c[-1]
+        for i in range(3, len(c) + 1):
+            c0, c1 = c[-i] - c1, c0 + c1 * x2
+        return c0 + c1 * x
 
     def tail(self) -> float:
         """Size of the last two coefficients relative to the largest: an accuracy gauge."""
@@ -118,6 +147,65 @@ def first_crossing(g: Callable[[Vector], Vector], a: float, b: float) -> float |
     def g1(s: float) -> float:
         return float(g(np.array([s]))[0])
 
+    return _polish(g1, lo, hi)
+
+
+def first_level_crossing(
+    seg: Segment,
+    k: int,
+    held: float,
+    w2: float,
+    a: float,
+    b: float,
+    g: Callable[[Vector], Vector],
+) -> float | None:
+    """``first_crossing`` of g(t) = (held - x(t))^2 - w2 x(t)^2, x = row k of ``seg``.
+
+    The same answer, much cheaper: the sign change is looked for on the segment's
+    fixed grid (values from one matrix product) and polished on a scalar Clenshaw
+    evaluation. ``g`` must be that function, vectorised; it is the fallback if the
+    grid values and the scalar evaluation disagree about a sign (rounding, within
+    ulps of a root that sits on a grid point), where the general search decides.
+    """
+    if not b >= a:
+        return None
+
+    def g1(t: float) -> float:
+        x = seg.value(k, t)
+        d = held - x
+        return d * d - w2 * x * x
+
+    if g1(a) >= 0.0:
+        return a
+    ts, xs = seg.scan
+    i0 = int(np.searchsorted(ts, a, side="right"))  # grid points in (a, b]
+    i1 = int(np.searchsorted(ts, b, side="right"))
+    x = xs[k, i0:i1]
+    d = held - x
+    hits = np.flatnonzero(d * d - w2 * x * x >= 0.0)
+    if hits.size:
+        j = i0 + int(hits[0])
+        lo, hi = (float(ts[j - 1]) if j > i0 else a), float(ts[j])
+        g_hi = g1(hi)
+        if g_hi < 0.0:
+            return first_crossing(g, a, b)
+    else:
+        lo = float(ts[i1 - 1]) if i1 > i0 else a
+        if not b > lo:
+            return None
+        hi = b  # b is off the grid: the piece after the last grid point
+        g_hi = g1(hi)
+        if g_hi < 0.0:
+            return None
+    if lo != a and g1(lo) >= 0.0:
+        return first_crossing(g, a, b)
+    if g_hi == 0.0:
+        return hi
+    return _polish(g1, lo, hi)
+
+
+def _polish(g1: Callable[[float], float], lo: float, hi: float) -> float:
+    """The first instant in (lo, hi] where g1 >= 0, given g1(lo) < 0 <= g1(hi)."""
     root = float(brentq(g1, lo, hi, xtol=1e-15, rtol=8.9e-16))
     # Narrow the bracket around brentq's answer and bisect to a few ulps, returning
     # its upper end: the first representable instant at which the condition holds.

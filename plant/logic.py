@@ -138,7 +138,9 @@ class PlantLogic:
         if self.seg is None or (t <= self.t and not include_end):
             return []
         rows = self._telemetry(t, include_end)
-        self.x = self.seg(np.array([t]))[:, 0] if t > self.t else self.x
+        if t > self.t:
+            # Scalar Clenshaw per component: the same floats as self.seg(t), less overhead.
+            self.x = np.array([self.seg.value(k, t) for k in range(len(self.seg.comps))])
         self.t = t
         return rows
 
@@ -153,8 +155,13 @@ class PlantLogic:
             return []
         self._next_row = k_end + 1
         xs = self.seg(ts)  # (n, N)
+        # V row by row, exactly as V(x): a recording's first and last V are V(0) and V(end).
         V = np.array([self.system.V(x) for x in xs.T])
-        dV = np.array([self.system.dVdx(x) @ self.system.f(x, self.u) for x in xs.T])
+        if isinstance(self.system, LinearSystem):
+            # dV/dt = 2 (P x)' (A x + B u) for every row at once (telemetry only).
+            dV = np.einsum("ij,ij->j", 2.0 * (self.system.P @ xs), self.system.f(xs, self.u))
+        else:
+            dV = np.array([self.system.dVdx(x) @ self.system.f(x, self.u) for x in xs.T])
         self.telemetry_rows += ts.size
         return [
             Out(

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from dectrig_net.protocol import Envelope, Out
-from dectrig_net.segments import Segment, first_crossing
+from dectrig_net.segments import Segment, first_crossing, first_level_crossing
 from dectrig_net.systems import Vector
 
 
@@ -104,7 +104,8 @@ class SensorLogic:
         return self.seg(ts)[k]
 
     def _transmit(self, t: float) -> list[Out]:
-        value = float(self._x(np.array([t]))[0])
+        assert self.seg is not None
+        value = self.seg.value(self.seg.comps.index(self.index - 1), t)
         self.held, self.t_last = value, t
         self.times.append(t)
         self.values.append(value)
@@ -163,5 +164,9 @@ class SensorLogic:
                 return (held - xi) ** 2 - w2 * xi * xi
 
         end = seg.t1 if start <= seg.t1 else start  # late in real time: test the present
-        root = first_crossing(g, start, end)
+        if self.trigger == "centralized":
+            root = first_crossing(g, start, end)
+        else:
+            # The same search specialised to one component: the hot path of a run.
+            root = first_level_crossing(seg, seg.comps.index(i), held, w2, start, end, g)
         return math.inf if root is None else root

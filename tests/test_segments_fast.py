@@ -1,0 +1,64 @@
+"""The fast single-component crossing search gives the general search's answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from dectrig_net.segments import Segment, first_crossing, first_level_crossing, node_offsets
+
+
+def _segments(count: int, seed: int) -> list[Segment]:
+    """Exact segments of random stable 3-state LTI trajectories (smooth, like a plant's)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        A = rng.normal(size=(3, 3)) * 5.0
+        A -= (np.max(np.linalg.eigvals(A).real) + rng.uniform(0.1, 3.0)) * np.eye(3)
+        x0 = rng.normal(size=3)
+        h = float(rng.choice([0.002, 0.01, 0.05]))
+        t0 = float(rng.uniform(0.0, 10.0))
+        values = np.stack([expm(A * s) @ x0 for s in node_offsets(h)], axis=1)
+        out.append(Segment.from_values(t0, h, (0, 1, 2), values))
+    return out
+
+
+def test_scalar_value_is_the_same_float_as_chebval() -> None:
+    for seg in _segments(20, 1):
+        for t in np.linspace(seg.t0, seg.t1, 37):
+            for k in range(3):
+                assert seg.value(k, float(t)) == float(seg(np.array([t]))[k, 0])
+
+
+@pytest.mark.parametrize("seed", [2, 3, 4])
+def test_fast_search_equals_general_search(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    found = 0
+    for seg in _segments(60, seed):
+        for k in range(3):
+            row = seg.component(k)
+            for _ in range(5):
+                a = float(seg.t0 + rng.uniform(0.0, 0.9) * seg.h)
+                x_a = float(row(np.array([a]))[0, 0])
+                held = x_a * float(rng.uniform(0.9, 1.1))
+                w = float(rng.uniform(0.001, 0.3))
+                w2 = w * w
+
+                def g(
+                    ts: np.ndarray, held: float = held, w2: float = w2, row: Segment = row
+                ) -> np.ndarray:
+                    x = row(ts)[0]
+                    return (held - x) ** 2 - w2 * x * x
+
+                ref = first_crossing(g, a, seg.t1)
+                got = first_level_crossing(seg, k, held, w2, a, seg.t1, g)
+                if ref is None:
+                    assert got is None
+                else:
+                    found += 1
+                    assert got is not None
+                    # Same root; the polishing may land a few ulps apart in flat spots.
+                    assert abs(got - ref) < 1e-12, (got, ref)
+                    assert g(np.array([got]))[0] >= 0.0
+    assert found > 50  # the cases really exercise crossings
