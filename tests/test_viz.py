@@ -275,8 +275,8 @@ def test_rows_sent_equal_rows_recorded(batch: tuple[dict[str, Any], Path]) -> No
                 for e in (schema.V, schema.DV, schema.STATE_X):
                     sent[e] = sent.get(e, 0) + len(b["t"])
             elif b["kind"] == "tx":
-                e = schema.sensor_tx(b["sensor"])
-                sent[e] = sent.get(e, 0) + 1
+                for e in (schema.sensor_tx(b["sensor"]), schema.sensor_tx_exact(b["sensor"])):
+                    sent[e] = sent.get(e, 0) + 1
             elif b["kind"] == "xs":
                 sent[schema.STATE_XS] = sent.get(schema.STATE_XS, 0) + 1
             elif b["kind"] == "latency":

@@ -187,7 +187,7 @@ def summary_of(rec: Recording) -> dict[str, Any]:
         t_end = float(v.t_ns[-1]) * 1e-9
     sensors = []
     for i in range(1, int(meta["n"]) + 1):
-        times = _exact_times(rec, schema.sensor_tx(i))
+        times = _exact_times(rec, schema.sensor_tx_exact(i))
         sensors.append(sensor_entry(i, meta["w"][i - 1], meta["T"][i - 1], times, t_end))
     upd = rec.column(schema.PARAMS_UPDATE)
     updates: list[dict[str, Any]] = []

@@ -226,8 +226,9 @@ class Recorder:
         elif kind == "tx":
             i, t = int(body["sensor"]), float(body["t"])
             times = self.tx_times.setdefault(i, [])
-            self._row(schema.sensor_tx(i), t, float(i), **{schema.EXACT_T: t,
-                                                          schema.TX_VALUE: body["value"]})
+            self._row(schema.sensor_tx(i), t, float(i))
+            self._row(schema.sensor_tx_exact(i), t, None,
+                      **{schema.EXACT_T: t, schema.TX_VALUE: float(body["value"])})
             if times:
                 self._row(schema.sensor_interval(i), t, t - times[-1])
             times.append(t)

@@ -26,7 +26,7 @@ DV = "/dV"
 STATE_X = "/state/x"  # the plant's state, one scalar per component in a row
 STATE_XS = "/state/x_s"  # the controller's held state x_s
 EXACT_T = "t_exact"  # AnyValues component: the float64 instant of a row
-TX_VALUE = "value"  # AnyValues component of /sensors/i/tx: the transmitted value
+TX_VALUE = "value"  # AnyValues component of /sensors/i/tx_exact: the transmitted value
 SCALARS = "Scalars:scalars"  # the column name of rr.Scalars in a record batch
 
 SENSORS = "/sensors"
@@ -62,6 +62,12 @@ def color(i: int) -> tuple[int, int, int]:
 
 def sensor_tx(i: int) -> str:
     return f"/sensors/{i}/tx"
+
+
+def sensor_tx_exact(i: int) -> str:
+    """The float64 instant and value of each transmission, apart from the raster entity:
+    the viewer plots every numeric component of an entity in a time-series view."""
+    return f"/sensors/{i}/tx_exact"
 
 
 def sensor_interval(i: int) -> str:
