@@ -24,7 +24,14 @@ from typing import TYPE_CHECKING, Any
 
 from dectrig_net.node import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
-from dectrig_net.transport import Bus, Inbound, decode, run_key
+from dectrig_net.transport import Bus, Inbound, decode
+
+try:
+    from dectrig_net.transport import run_key
+except ImportError:  # a tree without run keys: every message carries none
+
+    def run_key() -> str:
+        return ""
 
 if TYPE_CHECKING:
     from viz.recorder import Recorder
@@ -156,7 +163,7 @@ class LoggerNode:
             self.malformed += 1
             return None
         is_telemetry = "/telemetry/" in f"/{key}"
-        if not is_telemetry and o.get("k") != self.key:
+        if not is_telemetry and o.get("k", "") != self.key:
             self.malformed += 1
             return None
         if is_telemetry:
