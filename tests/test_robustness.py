@@ -28,7 +28,11 @@ from typing import Any
 import pytest
 import zenoh
 from conftest import simulated
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_scenario_fuzz import mutated_documents
 
+from dectrig_net.scenario import load_scenario
 from dectrig_net.transport import make_config, namespace_for, open_router
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -699,3 +703,88 @@ def test_a_router_that_cannot_listen_fails_cleanly() -> None:
                 assert start_time(pid) != start or proc_state(pid) in (None, "Z")
         finally:
             run.kill()
+
+
+# --------------------------------------------------------------------------------------
+# 4. a broken scenario never starts a process (``dectrig run`` validates first)
+# --------------------------------------------------------------------------------------
+
+
+class Started(Exception):
+    """Raised instead of starting a process: the scenario passed validation."""
+
+
+def _run_cli(text: str | bytes) -> tuple[Any, list[Any]]:
+    """``dectrig run FILE --no-viz --json`` in this process, with process creation trapped."""
+    from unittest import mock
+
+    from typer.testing import CliRunner
+
+    from dectrig_net.cli import app
+
+    calls: list[Any] = []
+
+    def trap(*args: Any, **kwargs: Any) -> None:
+        calls.append(args)
+        raise Started
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "fuzz.toml"
+        path.write_bytes(text.encode() if isinstance(text, str) else text)
+        with mock.patch("subprocess.Popen", trap), \
+                mock.patch("dectrig_net.node.install_signal_handlers", lambda: None):
+            result = CliRunner().invoke(app, ["run", str(path), "--no-viz", "--json",
+                                              "--duration", "1"])
+    return result, calls
+
+
+def _expected_error(text: str | bytes) -> Any:
+    """The ScenarioError that validation (load, then design) gives, or None if valid."""
+    from dectrig_net.roles import prepare
+    from dectrig_net.scenario import ScenarioError
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "fuzz.toml"
+        path.write_bytes(text.encode() if isinstance(text, str) else text)
+        try:
+            prepare(load_scenario(str(path)), duration=1.0)
+        except ScenarioError as exc:
+            return exc
+    return None
+
+
+def _check_run_cli(text: str | bytes) -> None:
+    result, calls = _run_cli(text)
+    if isinstance(result.exception, Started):
+        assert _expected_error(text) is None  # valid: starting the run is right
+        return
+    assert not calls, "a process was started for a broken scenario"
+    assert result.exit_code == 2, (result.exit_code, result.stderr, result.exception)
+    assert isinstance(result.exception, SystemExit), repr(result.exception)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.stderr and result.stdout == ""
+    # "error: KEY: message", KEY the offending key, or the file for a document that is
+    # not TOML at all (how deep a nesting the parser takes depends on the stack it has)
+    key = lines[0][len("error: "):].split(": ", 1)[0]
+    assert key and len(lines[0]) > len("error: ") + len(key) + 2, lines[0]
+    exc = _expected_error(text)
+    assert exc is not None and (exc.key == key or key.endswith("fuzz.toml")), (exc, lines[0])
+
+
+FUZZ_RUN = settings(max_examples=150, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+@pytest.mark.timeout(240)
+@FUZZ_RUN
+@given(mutated_documents())
+def test_run_with_a_mutated_scenario_fails_before_any_process(text: str) -> None:
+    _check_run_cli(text)
+
+
+@pytest.mark.timeout(120)
+@FUZZ_RUN
+@given(st.binary(max_size=300) | st.text(max_size=300))
+def test_run_with_random_input_fails_before_any_process(data: str | bytes) -> None:
+    _check_run_cli(data)
