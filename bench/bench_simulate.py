@@ -3,10 +3,10 @@
 Runs, in one process and side by side, ``dectrig_net.engine.simulate`` on
 batch-reactor for 10 s and ``bench/naive_reference.py`` (scipy solve_ivp with
 event functions, DOP853, rtol 1e-12) on the same scenario, then compares the
-event instants. Each is timed as the best of ``--repeat`` runs, since the
-machine is shared and the minimum is the least disturbed measurement.
+event instants. Each is timed as the best of ``--repeat`` interleaved runs, since
+the machine is shared and the minimum is the least disturbed measurement.
 
-    .venv/bin/python bench/bench_simulate.py [--duration 10] [--repeat 3]
+    .venv/bin/python bench/bench_simulate.py [--duration 10] [--repeat 7]
 
 Target of the issue: simulate >= 20x faster than the naive code, instants agreeing
 to 1e-6 s. It prints what it measures, whatever that is.
@@ -31,20 +31,17 @@ from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
 
 
-def best_of(repeat: int, fn: Any) -> tuple[float, Any]:
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+def timed(fn: Any) -> tuple[float, Any]:
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="batch-reactor")
     ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
 
     setup = prepare(load_scenario(args.scenario), duration=args.duration)
@@ -52,15 +49,24 @@ def main() -> None:
     x0 = np.array(init.x0, float)
     xs0 = np.array(init.xs0 if init.xs0 is not None else init.x0, float)
 
-    t_sim, summary = best_of(args.repeat, lambda: simulate(setup))
-    t_naive, naive = best_of(
-        args.repeat,
-        lambda: naive_decentralized(sys_.A, sys_.B, sys_.K, d.w, d.T, x0, xs0, args.duration),
-    )
+    # Interleaved, so that both see the same spells of load from other users.
+    sims, naives = [], []
+    for _ in range(args.repeat):
+        t, summary = timed(lambda: simulate(setup))
+        sims.append(t)
+        t, naive = timed(
+            lambda: naive_decentralized(sys_.A, sys_.B, sys_.K, d.w, d.T, x0, xs0, args.duration)
+        )
+        naives.append(t)
+    t_sim, t_naive = min(sims), min(naives)
 
     print(f"scenario {args.scenario}, {args.duration} s of plant time, best of {args.repeat}")
     print(f"{'':>8} {'simulate':>10} {'naive':>10}")
-    print(f"{'wall s':>8} {t_sim:>10.4f} {t_naive:>10.4f}")
+    print(f"{'best s':>8} {t_sim:>10.4f} {t_naive:>10.4f}")
+    print(
+        f"{'median s':>8} {sorted(sims)[len(sims) // 2]:>10.4f} "
+        f"{sorted(naives)[len(naives) // 2]:>10.4f}"
+    )
     worst = 0.0
     for e, ref in zip(summary["sensors"], naive, strict=True):
         ours = np.array(e["times"])

@@ -86,6 +86,9 @@ def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
     wall0 = time.perf_counter()
     names = role_names(setup.n)
     runners = {name: make_runner(setup, name) for name in names}
+    if observer is None:
+        # Telemetry only feeds an observer; the summary does not use it.
+        runners["plant"].role.rate = 0.0  # type: ignore[attr-defined]
     coord = Coordinator(names, setup.duration)
     while (grant := coord.plan()) is not None:
         results = [runners[name].step(grant.t, grant.step) for name in grant.active]

@@ -146,6 +146,8 @@ class PlantLogic:
 
     def _telemetry(self, t: float, include_end: bool) -> list[Out]:
         assert self.seg is not None
+        if self.rate <= 0.0:  # telemetry off: nobody observes it (``simulate`` alone)
+            return []
         k_end = int(np.floor(t * self.rate + 1e-9))
         ks = np.arange(self._next_row, k_end + 1)
         ts = ks / self.rate
