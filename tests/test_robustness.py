@@ -367,7 +367,7 @@ def test_sensor_sigkill_with_on_fault_continue_goes_on_without_it() -> None:
         assert s["stopped"] is None and "Traceback" not in stderr
         lost = s["lost"]["sensor/3"]
         assert lost["dropped"] and 0 < lost["time"] < 8
-        assert "sensor/3 was lost" in stderr
+        assert f"dectrig: sensor/3 lost at plant time {lost['time']:.6f} s" in stderr
         latency = lost["detected_wall"] - killed_at
         print(f"sensor SIGKILL detected after {1e3 * latency:.1f} ms (continue)")
         assert 0 <= latency < 1.0
@@ -377,6 +377,31 @@ def test_sensor_sigkill_with_on_fault_continue_goes_on_without_it() -> None:
             if e["index"] != 3:
                 assert max(e["times"]) > lost["time"] + 1.0
         assert math.isfinite(s["V_end"])
+        run.assert_no_process_left()
+
+
+@pytest.mark.timeout(120)
+def test_sensor_sigkill_in_real_time_with_on_fault_continue() -> None:
+    with started("batch-reactor", "--no-viz", "--json", "--clock", "realtime",
+                 "--duration", "5", "--on-fault", "continue", names=ROLES4) as run:
+        with watching(run) as w:
+            # real time has no supersteps: wait for the plant's progress instead
+            seen = threading.Event()
+            sub = w.session.declare_subscriber("status/plant", lambda _s: seen.set())
+            assert seen.wait(60)
+            time.sleep(1.0)
+            killed_at = time.time()
+            os.kill(run.scan()["sensor/1"], signal.SIGKILL)
+            rc = run.wait(60)
+            sub.undeclare()
+        assert rc == 0, run.stderr()
+        s = run.summary()
+        lost = s["lost"]["sensor/1"]
+        latency = lost["detected_wall"] - killed_at
+        print(f"sensor SIGKILL detected after {1e3 * latency:.1f} ms (real time)")
+        assert lost["dropped"] and 0 <= latency < 1.0 and lost["transmissions_before"] > 0
+        assert s["stopped"] is None and s["sensors"][0]["lost_at"] == lost["time"]
+        assert all(max(e["times"]) > lost["time"] + 1.0 for e in s["sensors"][1:])
         run.assert_no_process_left()
 
 
