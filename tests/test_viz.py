@@ -246,13 +246,17 @@ def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path
     w, h = png_size(shot)
     assert w >= 800 and h >= 600
     import numpy as np
-    from matplotlib.image import imread
+    from PIL import Image  # a dependency of rerun-sdk
 
-    img = imread(str(shot))[..., :3]
-    # Not blank: many distinct colours and a real spread of brightness.
-    assert float(img.std()) > 0.05
-    colours = np.unique((img.reshape(-1, 3) * 255).astype(np.uint8), axis=0)
+    img = np.asarray(Image.open(shot).convert("RGB"), dtype=np.uint8)
+    # Not blank: a real spread of brightness and many distinct colours (curves, text).
+    assert float(img.std()) > 10.0
+    colours = np.unique(img.reshape(-1, 3), axis=0)
     assert len(colours) > 200
+    # The data area is not empty: the series colours of the figures are on screen.
+    for rgb in (schema.color(1), schema.color(2)):
+        near = np.all(np.abs(img.astype(int) - np.array(rgb)) < 30, axis=-1)
+        assert int(near.sum()) > 200, f"hardly any pixels of series colour {rgb}"
 
 
 # -- 5. no telemetry lost in virtual time ----------------------------------------------------
