@@ -674,28 +674,49 @@ def test_an_explicit_listen_endpoint_is_the_only_one() -> None:
 HALT = ["--set", "run.accumulation_events=3", "--set", "run.accumulation_window=0.1"]
 
 
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize("how", ["completion", "halt", "ctrl-c", "sigterm", "launcher-sigkill"])
-def test_no_process_remains_however_the_run_ends(how: str) -> None:
+RERUN = Path(sys.executable).parent / "rerun"
+ENDINGS = ["completion", "halt", "ctrl-c", "sigterm", "launcher-sigkill", "sensor-crash",
+           "controller-crash"]
+
+
+def assert_recording_verifies(path: Path) -> None:
+    """The recording is a whole file (rerun's own check) and ``dectrig inspect`` reads it."""
+    assert path.exists() and path.stat().st_size > 0, path
+    proc = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "dectrig_net", "inspect", str(path), "--json"],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert json.loads(proc.stdout)["scenario"] == "batch-reactor"
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("how", ENDINGS)
+def test_no_process_remains_however_the_run_ends(how: str, tmp_path: Path) -> None:
     duration = {"completion": "2", "halt": "5"}.get(how, "60")
     extra = HALT if how == "halt" else []
-    with started("batch-reactor", "--no-viz", "--json", "--duration", duration, *extra,
-                 names=ROLES4) as run:
-        if how in ("ctrl-c", "sigterm", "launcher-sigkill"):
+    record = tmp_path / "run.rrd"
+    with started("batch-reactor", "--record", str(record), "--json", "--duration", duration,
+                 *extra, names=[*ROLES4, "logger"]) as run:
+        if how != "completion" and how != "halt":
             with watching(run) as w:
                 w.wait_steps(300)
-                sig = {"ctrl-c": signal.SIGINT, "sigterm": signal.SIGTERM}.get(how,
-                                                                               signal.SIGKILL)
                 run.scan()  # remember every process before the launcher goes
-                os.kill(run.proc.pid, sig)
-                rc = run.wait(60)
+                target = {"sensor-crash": "sensor/2", "controller-crash": "controller"}.get(how)
+                if target is not None:
+                    os.kill(run.scan()[target], signal.SIGKILL)
+                else:
+                    sig = {"ctrl-c": signal.SIGINT, "sigterm": signal.SIGTERM}.get(
+                        how, signal.SIGKILL)
+                    os.kill(run.proc.pid, sig)
+                rc = run.wait(90)
         else:
             rc = run.wait(90)
         stderr = run.stderr()
         assert "Traceback" not in stderr, stderr
-        expected = {"completion": 0, "halt": 1, "ctrl-c": 130, "sigterm": 143,
-                    "launcher-sigkill": -9}[how]
-        assert rc == expected, stderr
+        expected = {"completion": 0, "ctrl-c": 130, "sigterm": 143, "launcher-sigkill": -9}
+        assert rc == expected.get(how, 1), stderr
         if how == "halt":
             assert "accumulates" in run.summary()["stopped"]["reason"]
         if how == "ctrl-c":
@@ -703,8 +724,9 @@ def test_no_process_remains_however_the_run_ends(how: str) -> None:
         if how == "sigterm":
             assert "error: terminated; every process of the run was stopped" in stderr
         # a SIGKILLed launcher cannot clean up: the router watches its parent, the roles
-        # the supervisor's liveliness token
-        run.assert_no_process_left(timeout=15.0 if how == "launcher-sigkill" else 5.0)
+        # and the logger the supervisor's liveliness token
+        run.assert_no_process_left(timeout=20.0 if how == "launcher-sigkill" else 5.0)
+    assert_recording_verifies(record)
 
 
 @pytest.mark.timeout(60)
