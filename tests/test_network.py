@@ -495,7 +495,8 @@ def test_role_that_cannot_start_fails_cleanly(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(120)
 def test_role_killed_mid_run_fails_cleanly() -> None:
-    launcher = start_launcher("batch-reactor")  # 10 s: still running when the kill comes
+    # 60 plant seconds: far longer than the wait below, so the kill comes mid-run.
+    launcher = start_launcher("batch-reactor", "--duration", "60")
     kids = wait_for_children(launcher.pid, BATCH_PROCS)
     run_id = run_id_of(kids)
     # Let the run get going (start-up takes a few seconds), then kill the plant outright:
@@ -512,7 +513,7 @@ def test_role_killed_mid_run_fails_cleanly() -> None:
 
 @pytest.mark.timeout(120)
 def test_sigint_stops_the_run_within_5_s() -> None:
-    launcher = start_launcher("batch-reactor")
+    launcher = start_launcher("batch-reactor", "--duration", "60")  # still running at SIGINT
     kids = wait_for_children(launcher.pid, BATCH_PROCS)
     run_id = run_id_of(kids)
     time.sleep(7.0)  # mid-run: roles up, coordinator granting supersteps
