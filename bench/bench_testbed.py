@@ -68,7 +68,7 @@ def one_way_latency(pings: int) -> dict[str, float]:
     )
     far = None
     bus = None
-    warmup = 50
+    warmup = 100  # the first round trips set up routes and caches
     try:
         assert router.stdout is not None
         endpoint = router.stdout.readline().strip()
@@ -165,7 +165,13 @@ def main() -> None:
     )
     print(
         f"  wall / (tx x 3 x one-way)  {wall / (tx * 3 * one_way):8.2f}  "
-        f"(one-way {1e6 * one_way:.1f} us; target <= 3)"
+        f"(one-way {1e6 * one_way:.1f} us, mean of the two medians; target <= 3)"
+    )
+    # The latency drifts with the load of a shared machine: the ratio at either end.
+    lo, hi = sorted((before["one_way_p50"], after["one_way_p50"]))
+    print(
+        f"  ... with the lower / higher median: {wall / (tx * 3 * lo):.2f} / "
+        f"{wall / (tx * 3 * hi):.2f}"
     )
 
     rt, rt_total = networked(
