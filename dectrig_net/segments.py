@@ -76,9 +76,10 @@ class Segment:
         return Segment(self.t0, self.h, (self.comps[k],), self.coeffs[k : k + 1])
 
     @cached_property
-    def rows(self) -> list[list[float]]:
-        """The coefficients as Python floats, for scalar evaluation without numpy overhead."""
-        return self.coeffs.tolist()
+    def rows(self) -> list[tuple[float, float, list[float]]]:
+        """Per row, for scalar Clenshaw without numpy overhead: the last two coefficients
+        and the others from the third-to-last down to the first, as Python floats."""
+        return [(row[-1], row[-2], row[-3::-1]) for row in self.coeffs.tolist()]
 
     @cached_property
     def scan(self) -> tuple[Vector, Matrix]:
@@ -88,12 +89,12 @@ class Segment:
     def value(self, k: int, t: float) -> float:
         """Row k at a scalar t: the same Clenshaw recurrence, operation for operation,
         as ``numpy.polynomial.chebyshev.chebval``, so the same float as ``self(t)[k]``."""
-        c = self.rows[k]
+        c_last, c_next, rest = self.rows[k]
         x = 2.0 * (t - self.t0) / self.h - 1.0
         x2 = 2 * x
-        c0, c1 = c[-2], c[-1]
-        for i in range(3, len(c) + 1):
-            c0, c1 = c[-i] - c1, c0 + c1 * x2
+        c0, c1 = c_next, c_last
+        for ci in rest:
+            c0, c1 = ci - c1, c0 + c1 * x2
         return c0 + c1 * x
 
     def tail(self) -> float:
@@ -170,8 +171,17 @@ def first_level_crossing(
     if not b >= a:
         return None
 
+    c_last, c_next, rest = seg.rows[k]
+    t0, h = seg.t0, seg.h
+
     def g1(t: float) -> float:
-        x = seg.value(k, t)
+        # Segment.value inlined (the innermost loop of a run): the same operations.
+        xi = 2.0 * (t - t0) / h - 1.0
+        xi2 = 2 * xi
+        c0, c1 = c_next, c_last
+        for ci in rest:
+            c0, c1 = ci - c1, c0 + c1 * xi2
+        x = c0 + c1 * xi
         d = held - x
         return d * d - w2 * x * x
 
@@ -207,6 +217,17 @@ def first_level_crossing(
 def _polish(g1: Callable[[float], float], lo: float, hi: float) -> float:
     """The first instant in (lo, hi] where g1 >= 0, given g1(lo) < 0 <= g1(hi)."""
     root = float(brentq(g1, lo, hi, xtol=1e-15, rtol=8.9e-16))
+    # Mostly brentq lands on the sign change itself or next to it: check the two
+    # neighbouring floats (two evaluations instead of a bisection's five or six).
+    if lo < root <= hi:
+        if g1(root) >= 0.0:
+            below = math.nextafter(root, -math.inf)
+            if below <= lo or g1(below) < 0.0:
+                return root
+        else:
+            above = math.nextafter(root, math.inf)
+            if above <= hi and g1(above) >= 0.0:
+                return above
     # Narrow the bracket around brentq's answer and bisect to a few ulps, returning
     # its upper end: the first representable instant at which the condition holds.
     near_hi = min(hi, root + 4e-15)
