@@ -149,21 +149,24 @@ class Run:
 
     args: list[str]
     proc: subprocess.Popen[bytes] = field(init=False)
-    out: Any = field(init=False)
-    err: Any = field(init=False)
+    folder: Any = field(init=False)
     seen: dict[int, tuple[str, int | None]] = field(default_factory=dict)  # pid -> role, start
 
     def __post_init__(self) -> None:
-        self.out = tempfile.TemporaryFile()
-        self.err = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dectrig_net", "run", *self.args],
-            stdin=subprocess.DEVNULL,
-            stdout=self.out,
-            stderr=self.err,
-            cwd=ROOT,
-            start_new_session=True,  # a terminal's signals are for pytest, not for the run
-        )
+        self.folder = tempfile.TemporaryDirectory(prefix="dectrig-test-")
+        self.out = Path(self.folder.name) / "stdout"
+        self.err = Path(self.folder.name) / "stderr"
+        # Append mode: every process of the run writes to these; reading them meanwhile
+        # through other descriptors must not move anybody's write offset.
+        with open(self.out, "ab") as out, open(self.err, "ab") as err:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "dectrig_net", "run", *self.args],
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=err,
+                cwd=ROOT,
+                start_new_session=True,  # a terminal's signals are for pytest, not the run
+            )
 
     def scan(self) -> dict[str, int]:
         """role -> pid of the run's processes now (and remember them all)."""
@@ -209,12 +212,10 @@ class Run:
             raise
 
     def stdout(self) -> str:
-        self.out.seek(0)
-        return self.out.read().decode(errors="replace")
+        return self.out.read_bytes().decode(errors="replace")
 
     def stderr(self) -> str:
-        self.err.seek(0)
-        return self.err.read().decode(errors="replace")
+        return self.err.read_bytes().decode(errors="replace")
 
     def wait_stderr(self, text: str, timeout: float) -> float:
         """time.time() when ``text`` first shows in the run's stderr (polled every 10 ms)."""
@@ -243,6 +244,7 @@ class Run:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)
+        self.folder.cleanup()
 
     def assert_no_process_left(self, timeout: float = 5.0) -> None:
         """Every process of the run is gone (a zombie is gone: it runs no code)."""
