@@ -11,6 +11,7 @@ finding on it, with no time quantisation.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -82,9 +83,10 @@ class Segment:
         return [(row[-1], row[-2], row[-3::-1]) for row in self.coeffs.tolist()]
 
     @cached_property
-    def scan(self) -> tuple[Vector, Matrix]:
-        """Times of the fixed scan grid and the carried components' values there."""
-        return self.t0 + self.h * _FIXED_S, self.coeffs @ _FIXED_MAT.T
+    def scan(self) -> tuple[list[float], Matrix]:
+        """Times of the fixed scan grid (a list: bisect is cheaper than searchsorted
+        on one value) and the carried components' values there."""
+        return (self.t0 + self.h * _FIXED_S).tolist(), self.coeffs @ _FIXED_MAT.T
 
     def value(self, k: int, t: float) -> float:
         """Row k at a scalar t: the same Clenshaw recurrence, operation for operation,
@@ -188,19 +190,19 @@ def first_level_crossing(
     if g1(a) >= 0.0:
         return a
     ts, xs = seg.scan
-    i0 = int(np.searchsorted(ts, a, side="right"))  # grid points in (a, b]
-    i1 = int(np.searchsorted(ts, b, side="right"))
+    i0 = bisect_right(ts, a)  # grid points in (a, b]
+    i1 = bisect_right(ts, b)
     x = xs[k, i0:i1]
     d = held - x
     hits = np.flatnonzero(d * d - w2 * x * x >= 0.0)
     if hits.size:
         j = i0 + int(hits[0])
-        lo, hi = (float(ts[j - 1]) if j > i0 else a), float(ts[j])
+        lo, hi = (ts[j - 1] if j > i0 else a), ts[j]
         g_hi = g1(hi)
         if g_hi < 0.0:
             return first_crossing(g, a, b)
     else:
-        lo = float(ts[i1 - 1]) if i1 > i0 else a
+        lo = ts[i1 - 1] if i1 > i0 else a
         if not b > lo:
             return None
         hi = b  # b is off the grid: the piece after the last grid point
