@@ -31,10 +31,11 @@ from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
 
 
-def timed(fn: Any) -> tuple[float, Any]:
-    t0 = time.perf_counter()
+def timed(fn: Any) -> tuple[float, float, Any]:
+    """Wall and CPU seconds of fn() (CPU time is less disturbed by other users' load)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
-    return time.perf_counter() - t0, out
+    return time.perf_counter() - t0, time.process_time() - c0, out
 
 
 def main() -> None:
@@ -50,14 +51,16 @@ def main() -> None:
     xs0 = np.array(init.xs0 if init.xs0 is not None else init.x0, float)
 
     # Interleaved, so that both see the same spells of load from other users.
-    sims, naives = [], []
+    sims, naives, sims_cpu, naives_cpu = [], [], [], []
     for _ in range(args.repeat):
-        t, summary = timed(lambda: simulate(setup))
+        t, c, summary = timed(lambda: simulate(setup))
         sims.append(t)
-        t, naive = timed(
+        sims_cpu.append(c)
+        t, c, naive = timed(
             lambda: naive_decentralized(sys_.A, sys_.B, sys_.K, d.w, d.T, x0, xs0, args.duration)
         )
         naives.append(t)
+        naives_cpu.append(c)
     t_sim, t_naive = min(sims), min(naives)
 
     print(f"scenario {args.scenario}, {args.duration} s of plant time, best of {args.repeat}")
@@ -67,6 +70,7 @@ def main() -> None:
         f"{'median s':>8} {sorted(sims)[len(sims) // 2]:>10.4f} "
         f"{sorted(naives)[len(naives) // 2]:>10.4f}"
     )
+    print(f"{'best cpu':>8} {min(sims_cpu):>10.4f} {min(naives_cpu):>10.4f}")
     worst = 0.0
     for e, ref in zip(summary["sensors"], naive, strict=True):
         ours = np.array(e["times"])
@@ -79,7 +83,10 @@ def main() -> None:
             f"max |dt| = {diff:.3e} s"
         )
     speedup = t_naive / t_sim
-    print(f"speed-up simulate / naive: {speedup:.2f}x (target >= 20x)")
+    print(
+        f"speed-up simulate / naive: {speedup:.2f}x wall, "
+        f"{min(naives_cpu) / min(sims_cpu):.2f}x CPU (target >= 20x)"
+    )
     print(f"worst instant disagreement: {worst:.3e} s (target <= 1e-6 s)")
     print(
         f"simulate: {summary['coordination']['rounds']} supersteps, "
