@@ -40,6 +40,29 @@ ConnectOpt = Annotated[
     str, typer.Option("--connect", help="Router endpoint, e.g. tcp/127.0.0.1:7447.")
 ]
 RunIdOpt = Annotated[str, typer.Option("--run-id", help="Run id shared by every role of a run.")]
+LeaseOpt = Annotated[
+    float,
+    typer.Option(
+        "--lease",
+        help="Seconds after which a silent (hung) process counts as lost (zenoh lease).",
+    ),
+]
+OnFaultOpt = Annotated[
+    str,
+    typer.Option(
+        "--on-fault",
+        help="A sensor process lost mid-run: 'stop' the run (partial summary, exit 1) or "
+        "'continue' without it (the controller keeps its last value).",
+    ),
+]
+DEFAULT_LEASE = 10.0  # zenoh's own default; kept here so that --help needs no zenoh import
+
+
+def _check_fault_options(lease: float, on_fault: str = "stop") -> None:
+    if not (0.5 <= lease <= 600):
+        raise fail(f"--lease: expected seconds in [0.5, 600], got {lease}")
+    if on_fault not in ("stop", "continue"):
+        raise fail(f"--on-fault: expected stop or continue, got {on_fault!r}")
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
@@ -177,8 +200,15 @@ def run(
     serve: Annotated[
         bool, typer.Option("--serve", help="Serve the recording live (gRPC, 127.0.0.1)")
     ] = False,
-    listen: Annotated[str, typer.Option(help="Router listen endpoint")] = "tcp/127.0.0.1:0",
+    listen: Annotated[
+        str,
+        typer.Option(
+            help="Router listen endpoint; anything but 127.0.0.1 exposes the run to the network"
+        ),
+    ] = "tcp/127.0.0.1:0",
     set_: SetOpt = None,
+    on_fault: OnFaultOpt = "stop",
+    lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """Run the testbed: a zenoh router and one OS process per role."""
     from dectrig_net.launcher import Launch
@@ -193,6 +223,7 @@ def run(
         check_endpoint(listen)
     except TransportError as exc:
         raise fail(f"--listen: {exc}") from None
+    _check_fault_options(lease, on_fault)
     setup = _setup(scenario, seed, duration, set_)
     logger_args = None
     if not no_viz:
@@ -206,7 +237,14 @@ def run(
     install_signal_handlers()
     progress = _progress_printer(sys.stderr.isatty() and not (quiet or as_json))
     launch = Launch(
-        setup, clock=clock, speed=speed, listen=listen, progress=progress, logger_args=logger_args
+        setup,
+        clock=clock,
+        speed=speed,
+        listen=listen,
+        progress=progress,
+        logger_args=logger_args,
+        on_fault=on_fault,
+        lease=lease,
     )
     try:
         summary = launch.run()
@@ -214,9 +252,21 @@ def run(
         raise fail(f"run failed: {exc}", 1) from None
     except KeyboardInterrupt:
         raise fail("interrupted; every process of the run was stopped", 130) from None
+    except SystemExit as exc:  # SIGINT/SIGTERM (see install_signal_handlers)
+        code = int(exc.code) if isinstance(exc.code, int) else 1
+        what = "interrupted" if code == 130 else "terminated"
+        raise fail(f"{what}; every process of the run was stopped", code) from None
     if progress is not None:
         sys.stderr.write("\n")
     _emit(summary, as_json)
+    rec = summary.get("recording")
+    if rec and rec.get("path") and not (as_json or quiet):
+        typer.echo(f"recording: {rec['path']} ({rec.get('rows', 0)} rows); open with: "
+                   f"rerun {rec['path']}", err=True)
+    # (a sensor dropped under --on-fault continue was announced when it was lost)
+    if summary.get("lost") and summary.get("stopped"):
+        typer.echo(f"error: run stopped: {summary['stopped']['reason']}; the summary is partial",
+                   err=True)
     if summary.get("stopped"):
         raise typer.Exit(1)
 
@@ -225,6 +275,7 @@ def run(
 def router(
     listen: Annotated[str, typer.Option(help="Endpoint to listen on")] = "tcp/127.0.0.1:0",
     parent_pid: Annotated[int | None, typer.Option(hidden=True)] = None,
+    lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """A zenoh router (prints the endpoint it listens on, then serves until stopped)."""
     import os
@@ -236,9 +287,10 @@ def router(
         check_endpoint(listen)
     except TransportError as exc:
         raise fail(f"--listen: {exc}") from None
+    _check_fault_options(lease)
     install_signal_handlers()
     try:
-        session, locators = open_router(listen)
+        session, locators = open_router(listen, lease_ms=round(1000 * lease))
     except Exception as exc:  # zenoh raises its own error type for a busy port
         raise fail(f"cannot listen on {listen}: {exc}", 1) from None
     try:
@@ -250,7 +302,7 @@ def router(
         session.close()
 
 
-def _role(setup: Any, name: str, connect: str, run_id: str) -> None:
+def _role(setup: Any, name: str, connect: str, run_id: str, lease: float) -> None:
     from dectrig_net.node import run_role
     from dectrig_net.transport import TransportError, check_endpoint, check_run_id
 
@@ -259,7 +311,8 @@ def _role(setup: Any, name: str, connect: str, run_id: str) -> None:
         check_run_id(run_id)
     except TransportError as exc:
         raise fail(str(exc)) from None
-    raise typer.Exit(run_role(setup, name, connect, run_id))
+    _check_fault_options(lease)
+    raise typer.Exit(run_role(setup, name, connect, run_id, lease))
 
 
 @app.command()
@@ -269,9 +322,10 @@ def plant(
     run_id: RunIdOpt,
     seed: SeedOpt = None,
     duration: DurationOpt = None,
+    lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """The plant process."""
-    _role(_setup(scenario, seed, duration), "plant", connect, run_id)
+    _role(_setup(scenario, seed, duration), "plant", connect, run_id, lease)
 
 
 @app.command()
@@ -281,9 +335,10 @@ def controller(
     run_id: RunIdOpt,
     seed: SeedOpt = None,
     duration: DurationOpt = None,
+    lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """The controller process."""
-    _role(_setup(scenario, seed, duration), "controller", connect, run_id)
+    _role(_setup(scenario, seed, duration), "controller", connect, run_id, lease)
 
 
 @app.command()
@@ -294,12 +349,13 @@ def sensor(
     index: Annotated[int, typer.Option("--index", help="Sensor index, 1..n")],
     seed: SeedOpt = None,
     duration: DurationOpt = None,
+    lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """One sensor process."""
     setup = _setup(scenario, seed, duration)
     if not 1 <= index <= setup.n:
         raise fail(f"--index: expected 1..{setup.n}, got {index}")
-    _role(setup, f"sensor/{index}", connect, run_id)
+    _role(setup, f"sensor/{index}", connect, run_id, lease)
 
 
 @app.command()
@@ -312,15 +368,20 @@ def supervise(
     seed: SeedOpt = None,
     duration: DurationOpt = None,
     as_json: JsonOpt = False,
+    on_fault: OnFaultOpt = "stop",
+    lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """Drive a run whose roles were started by hand, and print its summary."""
     from dectrig_net.node import RunAborted, install_signal_handlers
     from dectrig_net.node import supervise as sup
 
+    _check_fault_options(lease, on_fault)
     setup = _setup(scenario, seed, duration)
     install_signal_handlers()
     try:
-        summary = sup(setup, connect, run_id, clock=clock, speed=speed)
+        summary = sup(
+            setup, connect, run_id, clock=clock, speed=speed, on_fault=on_fault, lease=lease
+        )
     except RunAborted as exc:
         raise fail(f"run failed: {exc}", 1) from None
     _emit(summary, as_json)
@@ -337,9 +398,8 @@ def logger(
     serve: Annotated[bool, typer.Option("--serve", help="Serve live (gRPC, 127.0.0.1)")] = False,
 ) -> None:
     """The Rerun logger process: subscribes to the run's telemetry and records or serves it."""
-    from viz.logger import run_logger
-
     from dectrig_net.transport import TransportError, check_endpoint, check_run_id
+    from viz.logger import run_logger
 
     try:
         check_endpoint(connect)

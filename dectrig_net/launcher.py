@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dectrig_net.node import RunAborted, supervise
+from dectrig_net.node import DEFAULT_LEASE, RunAborted, supervise
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.scenario import to_toml
+from dectrig_net.transport import RUN_KEY_ENV
 
 ROUTER_START_TIMEOUT = 10.0
 SHUTDOWN_GRACE = 2.0
@@ -44,6 +45,8 @@ class ProcessGroup:
 
     procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
 
+    env: dict[str, str] | None = None  # the children's environment (None: ours)
+
     def start(
         self, name: str, argv: list[str], *, stdout: int | None = None
     ) -> subprocess.Popen[bytes]:
@@ -53,12 +56,43 @@ class ProcessGroup:
             stdout=stdout if stdout is not None else subprocess.DEVNULL,
             stderr=None,
             start_new_session=True,
+            env=self.env,
         )
         self.procs[name] = proc
         return proc
 
     def pids(self) -> dict[str, int]:
         return {name: p.pid for name, p in self.procs.items()}
+
+    def state(self, name: str) -> str | None:
+        """How a child is doing if not well (None: running normally)."""
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        rc = p.poll()
+        if rc is not None:
+            if rc < 0:
+                return f"was killed by {signal.Signals(-rc).name}"
+            return f"exited with status {rc}"
+        try:
+            state = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            return None
+        return "is stopped (SIGSTOP?) and not responding" if state in ("T", "t") else None
+
+    def diagnose(self, first: str, settle: float = 0.5) -> dict[str, str]:
+        """Abnormal states of the run's processes. A killed process's token vanishes a
+        moment before the process can be reaped, so wait briefly for ``first`` to show;
+        if it merely exited on its own, the router may be the real culprit: wait for it."""
+        deadline = time.monotonic() + settle
+        while True:
+            states = {n: st for n in self.procs if (st := self.state(n)) is not None}
+            mine = states.get(first, "")
+            if "router" in states or time.monotonic() > deadline:
+                return states
+            if mine and not mine.startswith("exited"):
+                return states
+            time.sleep(0.02)
 
     def failed(self) -> list[tuple[str, int]]:
         return [
@@ -72,6 +106,10 @@ class ProcessGroup:
         names = [n for n in order if n in self.procs] + [n for n in self.procs if n not in order]
         deadline = time.monotonic() + grace
         for n in names:
+            # The router serves until told to stop, and a stopped (hung) process never
+            # exits by itself: waiting for either would only delay the end.
+            if n == "router" or (self.state(n) or "").startswith("is stopped"):
+                continue
             p = self.procs[n]
             try:
                 p.wait(timeout=max(0.0, deadline - time.monotonic()))
@@ -84,6 +122,9 @@ class ProcessGroup:
             for p in alive:
                 try:
                     os.killpg(p.pid, sig)
+                    if sig == signal.SIGTERM:
+                        # a stopped process acts on SIGTERM only once it runs again
+                        os.killpg(p.pid, signal.SIGCONT)
                 except ProcessLookupError:
                     pass
             end = time.monotonic() + wait
@@ -94,11 +135,13 @@ class ProcessGroup:
                     pass
 
 
-def start_router(group: ProcessGroup, listen: str) -> str:
+def start_router(group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE) -> str:
     """Start ``dectrig router`` and read the endpoint it really listens on."""
     proc = group.start(
         "router",
-        cli_command("router", "--listen", listen, "--parent-pid", str(os.getpid())),
+        cli_command(
+            "router", "--listen", listen, "--parent-pid", str(os.getpid()), "--lease", repr(lease)
+        ),
         stdout=subprocess.PIPE,
     )
     assert proc.stdout is not None
@@ -112,6 +155,12 @@ def start_router(group: ProcessGroup, listen: str) -> str:
     reader.start()
     reader.join(ROUTER_START_TIMEOUT)
     if not result or not result[0].startswith("tcp/"):
+        try:  # its output ended: it is exiting (it said why on stderr)
+            rc = proc.wait(timeout=2.0) if result else None
+        except subprocess.TimeoutExpired:
+            rc = None
+        if rc is not None:
+            raise RunAborted(f"the router could not start (exit status {rc}); no role was started")
         raise RunAborted(f"the router did not start within {ROUTER_START_TIMEOUT:.0f} s")
     return result[0]
 
@@ -128,16 +177,35 @@ class Launch:
     on_started: Callable[[dict[str, int]], None] | None = None
     summary: dict[str, Any] | None = None
     group: ProcessGroup = field(default_factory=ProcessGroup)
+    on_fault: str = "stop"  # a lost sensor: stop the run, or continue without it
+    lease: float = DEFAULT_LEASE  # seconds until a silent (hung) process counts as lost
+    # Shared only with our children (environment, not argv: /proc/<pid>/cmdline is
+    # world-readable), so that nobody else can speak for the run.
+    run_key: str = field(default_factory=lambda: secrets.token_hex(16))
+
+    def _diagnose(self, first: str) -> dict[str, str]:
+        states = self.group.diagnose(first)
+        router = self.group.procs.get("router")
+        if router is not None and states.get("router", "").startswith("is stopped"):
+            # A hung router never recovers the run, and every session blocked on it (a
+            # put under congestion control, a close) would wait for zenoh's own timeouts:
+            # killing it resets those connections, so the run ends now.
+            try:
+                os.killpg(router.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        return states
 
     def run(self) -> dict[str, Any]:
         names = role_names(self.setup.n)
+        self.group.env = {**os.environ, RUN_KEY_ENV: self.run_key}
         with tempfile.TemporaryDirectory(prefix="dectrig-") as tmp:
             scenario_file = Path(tmp) / "scenario.toml"
             # Every process reads the same fully resolved scenario (CLI overrides included).
             scenario_file.write_text(to_toml(self.setup.scenario))
             common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed)]
             try:
-                endpoint = start_router(self.group, self.listen)
+                endpoint = start_router(self.group, self.listen, self.lease)
                 if self.logger_args is not None:
                     self.group.start(
                         "logger",
@@ -150,7 +218,7 @@ class Launch:
                         )
                     else:
                         argv = cli_command(name, *common, "--connect", endpoint)
-                    self.group.start(name, argv)
+                    self.group.start(name, [*argv, "--lease", repr(self.lease)])
                 if self.on_started is not None:
                     self.on_started(self.group.pids())
                 self.summary = supervise(
@@ -160,6 +228,11 @@ class Launch:
                     clock=self.clock,
                     speed=self.speed,
                     progress=self.progress,
+                    with_logger=self.logger_args is not None,
+                    on_fault=self.on_fault,
+                    lease=self.lease,
+                    diagnose=self._diagnose,
+                    key=self.run_key,
                 )
                 return self.summary
             finally:

@@ -287,6 +287,13 @@ class Coordinator:
         if d.halt is not None and self.halt is None:
             self.halt, self.halt_time = d.halt, self.t
 
+    def drop(self, name: str) -> None:
+        """Go on without ``name`` (a crashed role): it is neither granted nor waited for.
+        What it sent before its last acknowledged step stays counted; what it sent after
+        is voided by the receivers (the supervisor tells them where to cut)."""
+        self.names = [n for n in self.names if n != name]
+        self._waiting.discard(name)
+
     @property
     def complete(self) -> bool:
         return not self._waiting

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import queue
 import re
 import sys
@@ -25,6 +26,17 @@ RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 # zenoh starves callback threads behind a busy Python main thread unless the
 # interpreter switches threads often.
 SWITCH_INTERVAL = 0.0005
+# The launcher hands every process of a run a random key in this variable; control
+# and network messages carry it, so a foreign publisher that guesses the run's key
+# names (namespace) still cannot take part in the run.
+RUN_KEY_ENV = "DECTRIG_RUN_KEY"
+# Nothing a role legitimately sends on net/, clock/ or ctl/ comes near this; bigger
+# payloads are rejected before decoding (reports, which grow with the run, are exempt).
+MAX_PAYLOAD = 1 << 20
+
+
+def run_key() -> str:
+    return os.environ.get(RUN_KEY_ENV, "")
 
 
 class TransportError(RuntimeError):
@@ -187,10 +199,15 @@ def encode(obj: Any) -> bytes:
 
 
 def decode(payload: bytes) -> Any:
+    """JSON without NaN/Infinity; any malformed input raises ValueError."""
+
     def reject(token: str) -> float:
         raise ValueError(f"non-finite number {token}")
 
-    return json.loads(payload, parse_constant=reject)
+    try:
+        return json.loads(payload, parse_constant=reject)
+    except RecursionError:  # deeply nested junk
+        raise ValueError("nested too deeply") from None
 
 
 def finite_or_none(x: float) -> float | None:

@@ -160,8 +160,10 @@ def role_of(cmd: list[str]) -> str:
 def wait_for_children(pid: int, count: int, timeout: float = 30.0) -> dict[int, list[str]]:
     deadline = time.monotonic() + timeout
     kids: dict[int, list[str]] = {}
+    own = _cmdline(pid)
     while time.monotonic() < deadline:
-        kids = {p: c for p, c in children_of(pid).items() if "dectrig_net" in c}
+        # A child between fork and exec still shows the launcher's own command line.
+        kids = {p: c for p, c in children_of(pid).items() if "dectrig_net" in c and c != own}
         if len(kids) >= count:
             return kids
         time.sleep(0.05)

@@ -17,11 +17,11 @@ file is whole. The recording is finalised on every other way out too:
 from __future__ import annotations
 
 import signal
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from dectrig_net.console import say
 from dectrig_net.node import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.transport import Bus, Inbound, decode
@@ -227,7 +227,7 @@ class LoggerNode:
             self.rec.flush()
             self.rec.disconnect()  # writes the footer
             if problem is not None:
-                print(f"dectrig logger: warning: {problem}; recording finalised", file=sys.stderr)
+                say(f"dectrig logger: warning: {problem}; recording finalised")
             report = {
                 "path": None if self.record is None else str(self.record),
                 "rows": self.recorder.rows,
@@ -259,7 +259,7 @@ def run_logger(
     """Entry point of ``dectrig logger``: the exit code."""
     install_signal_handlers()
     if record is None and not serve:
-        print("dectrig logger: needs --record PATH or --serve", file=sys.stderr)
+        say("dectrig logger: needs --record PATH or --serve")
         return 2
     bus = Bus(connect, run_id)
     node: LoggerNode | None = None

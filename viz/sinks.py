@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import socket
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 
 import rerun as rr
 
+from dectrig_net.console import say
 from viz.schema import APP_ID
 
 RUNS_DIR = Path("runs")
@@ -83,8 +83,8 @@ def open_sinks(
         raise ValueError("the logger needs --record PATH or --serve (or both)")
     rec.set_sinks(*sinks, default_blueprint=blueprint)
     if url is not None:
-        print(f"dectrig logger: serving the run live on 127.0.0.1:{port}", file=sys.stderr)
-        print(f"open with: rerun --connect {url}", file=sys.stderr)
+        say(f"dectrig logger: serving the run live on 127.0.0.1:{port}")
+        say(f"open with: rerun --connect {url}")
     return Sinks(record, url)
 
 
