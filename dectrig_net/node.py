@@ -309,7 +309,10 @@ class RoleNode:
             elif msg.key.endswith("ctl/prepare"):
                 o = self._control(msg)
                 if o is not None and self._ready(bool(o.get("logger"))):
-                    self.bus.publish("ctl/ready", {"role": self.name, "k": self.key})
+                    self.bus.publish(
+                        "ctl/ready",
+                        {"role": self.name, "k": self.key, "scenario": self.setup.fingerprint},
+                    )
             elif msg.key.endswith("ctl/start"):
                 o = self._control(msg)
                 if o is not None and (
@@ -320,6 +323,8 @@ class RoleNode:
                     return o
             elif msg.key.endswith("ctl/abort"):
                 self._abort(msg, "before start")
+            elif msg.key == "@alive":
+                self._supervisor_presence(msg)
         raise RunAborted(f"{self.name}: no start from the supervisor within {START_TIMEOUT:.0f} s")
 
     def _serve_virtual(self) -> None:
@@ -610,10 +615,20 @@ class Supervisor:
             if msg.key.endswith("ctl/ready"):
                 o = self._parse(msg, logger_ok=True)
                 if o is not None:
+                    self._check_fingerprint(o)
                     ready.add(str(o.get("role")))
             elif msg.key == "@alive":
                 self._presence(msg, 0.0)
                 self._check_lost(0.0)
+
+    def _check_fingerprint(self, ready: dict[str, Any]) -> None:
+        role, theirs = ready.get("role"), ready.get("scenario")
+        if role in self._waited() and theirs != self.setup.fingerprint:
+            raise RunAborted(
+                f"{role} loaded a different scenario or seed (fingerprint {theirs}, the "
+                f"supervisor's {self.setup.fingerprint}): give every process the same "
+                "scenario, --seed and --duration"
+            )
 
     def _parse(self, msg: Inbound, logger_ok: bool = False) -> dict[str, Any] | None:
         """A message of this run on a supervisor key; anything else is counted and dropped.
@@ -908,9 +923,10 @@ def supervise(
             diagnose=diagnose,
         )
         sup.with_logger = with_logger
-        sup.wait_for_roles()
-        sup.prepare()
         try:
+            # Inside the try: a role refused while preparing must hear the abort too.
+            sup.wait_for_roles()
+            sup.prepare()
             summary = sup.run()
             if with_logger:
                 # The logger reports only after its footer is written: the file is whole.

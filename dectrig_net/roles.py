@@ -8,6 +8,7 @@ random streams.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -16,7 +17,7 @@ from controller.logic import ControllerLogic
 from dectrig_net.design import Design, check_update_scheme, compute_design
 from dectrig_net.links import Link
 from dectrig_net.protocol import RoleRunner
-from dectrig_net.scenario import Scenario, build_system
+from dectrig_net.scenario import Scenario, build_system, to_toml
 from dectrig_net.systems import ControlSystem
 from plant.logic import PlantLogic
 from sensors.logic import SensorLogic
@@ -61,6 +62,13 @@ class Setup:
     @property
     def period(self) -> float:
         return self.scenario.run.period or float(np.min(self.design.T))
+
+    @property
+    def fingerprint(self) -> str:
+        """What every process of a run must agree on: the resolved scenario and the seed.
+        Processes started by hand on several hosts each load the scenario themselves."""
+        text = f"{to_toml(self.scenario)}\nseed = {self.seed}\n"
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def sensor_T(self) -> np.ndarray:
         return np.zeros(self.n) if self.scenario.run.trigger == "no-dwell" else self.design.T

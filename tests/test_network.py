@@ -12,6 +12,7 @@ Always ``--no-viz``: the logger is not under test here.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
@@ -22,6 +23,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -559,10 +561,12 @@ def test_two_runs_at_once_equal_each_alone() -> None:
 MANUAL_DURATION = "2"
 
 
-@pytest.mark.timeout(180)
-def test_roles_by_hand_equal_dectrig_run() -> None:
-    reference = networked("batch-reactor", "--duration", MANUAL_DURATION)
-    run_id = f"by-hand-{os.getpid()}"
+@contextlib.contextmanager
+def roles_by_hand(
+    run_id: str, sensor_2_extra: tuple[str, ...] = ()
+) -> Iterator[tuple[list[str], list[subprocess.Popen[str]]]]:
+    """A router and every role started by hand; yields the common arguments and the
+    processes (router first); stops whatever is left on the way out."""
     started: list[subprocess.Popen[str]] = []
     router = subprocess.Popen(
         cli("router", "--listen", "tcp/127.0.0.1:0"), stdout=subprocess.PIPE, text=True
@@ -575,18 +579,13 @@ def test_roles_by_hand_equal_dectrig_run() -> None:
         common = ["batch-reactor", "--connect", endpoint, "--run-id", run_id]
         common += ["--duration", MANUAL_DURATION]
         roles = [cli("plant", *common), cli("controller", *common)]
-        roles += [cli("sensor", *common, "--index", str(i)) for i in range(1, 5)]
+        roles += [
+            cli("sensor", *common, "--index", str(i), *(sensor_2_extra if i == 2 else ()))
+            for i in range(1, 5)
+        ]
         for argv in roles:
             started.append(subprocess.Popen(argv, stderr=subprocess.PIPE, text=True))
-        sup = subprocess.run(
-            cli("supervise", *common, "--json"), capture_output=True, text=True, timeout=120
-        )
-        assert sup.returncode == 0, sup.stderr
-        got = json.loads(sup.stdout)
-        # The roles end by themselves when the supervisor finishes the run.
-        for p in started[1:]:
-            p.wait(timeout=20)
-            assert p.returncode == 0
+        yield common, started
     finally:
         for p in started:
             if p.poll() is None:
@@ -597,10 +596,44 @@ def test_roles_by_hand_equal_dectrig_run() -> None:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-    assert router.returncode is not None
+
+
+@pytest.mark.timeout(180)
+def test_roles_by_hand_equal_dectrig_run() -> None:
+    reference = networked("batch-reactor", "--duration", MANUAL_DURATION)
+    run_id = f"by-hand-{os.getpid()}"
+    with roles_by_hand(run_id) as (common, started):
+        sup = subprocess.run(
+            cli("supervise", *common, "--json"), capture_output=True, text=True, timeout=120
+        )
+        assert sup.returncode == 0, sup.stderr
+        got = json.loads(sup.stdout)
+        # The roles end by themselves when the supervisor finishes the run.
+        for p in started[1:]:
+            p.wait(timeout=20)
+            assert p.returncode == 0
     strip = ("wall_time",)
     assert {k: v for k, v in got.items() if k not in strip} == {
         k: v for k, v in reference.items() if k not in strip
     }
     assert_same_run(got, simulated("batch-reactor", float(MANUAL_DURATION)), tol=INSTANT_TOL)
+    assert not processes_mentioning(run_id)
+
+
+@pytest.mark.timeout(120)
+def test_a_role_with_another_seed_is_refused_before_the_start() -> None:
+    """Hosts load the scenario themselves: a mismatch must stop the run, not skew it."""
+    run_id = f"mismatch-{os.getpid()}"
+    with roles_by_hand(run_id, sensor_2_extra=("--seed", "99")) as (common, started):
+        sup = subprocess.run(
+            cli("supervise", *common, "--json"), capture_output=True, text=True, timeout=60
+        )
+        assert sup.returncode == 1 and sup.stdout == "", sup
+        error = sup.stderr.strip().splitlines()
+        assert len(error) == 1 and "sensor/2" in error[0], sup.stderr
+        assert "different scenario" in error[0] and "Traceback" not in sup.stderr
+        # The roles are told (abort) or see the supervisor go, and exit by themselves.
+        for p in started[1:]:
+            p.wait(timeout=20)
+            assert p.returncode == 1
     assert not processes_mentioning(run_id)

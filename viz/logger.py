@@ -178,7 +178,10 @@ class LoggerNode:
                 self.reports[role] = o
         elif key.endswith("ctl/prepare"):
             if self.bus.matched("ctl/ready"):
-                self.bus.publish("ctl/ready", {"role": "logger", "k": self.key})
+                self.bus.publish(
+                    "ctl/ready",
+                    {"role": "logger", "k": self.key, "scenario": self.setup.fingerprint},
+                )
         elif key.endswith("ctl/start"):
             self.started = True
             self.clock = str(o.get("clock", "virtual"))
