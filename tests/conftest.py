@@ -8,6 +8,9 @@ import subprocess
 import sys
 from typing import Any
 
+import numpy as np
+import pytest
+
 from dectrig_net.engine import simulate
 from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
@@ -35,3 +38,30 @@ def dectrig_json(*args: str, timeout: float = 180.0) -> dict[str, Any]:
 @functools.cache
 def simulated(name: str, duration: float | None = None, seed: int | None = None) -> dict[str, Any]:
     return simulate(prepare(load_scenario(name), duration=duration, seed=seed))
+
+
+def assert_same_run(got: dict[str, Any], ref: dict[str, Any], *, tol: float) -> None:
+    """Same transmissions (counts, instants within ``tol``), updates, link stats and V."""
+    assert got["scenario"] == ref["scenario"] and got["duration"] == ref["duration"]
+    assert got["stopped"] == ref["stopped"]
+    for g, r in zip(got["sensors"], ref["sensors"], strict=True):
+        assert g["index"] == r["index"]
+        assert g["transmissions"] == r["transmissions"], f"sensor {g['index']}"
+        np.testing.assert_allclose(g["times"], r["times"], rtol=0, atol=tol)
+        assert g["w"] == pytest.approx(r["w"], abs=1e-15)
+        assert g["T"] == pytest.approx(r["T"], abs=1e-15)
+    assert got["controller_updates"] == ref["controller_updates"]
+    for g, r in zip(got.get("updates", []), ref.get("updates", []), strict=True):
+        assert g["time"] == pytest.approx(r["time"], abs=tol)
+        np.testing.assert_allclose(g["w"], r["w"], rtol=1e-12)
+        np.testing.assert_allclose(g["T"], r["T"], rtol=1e-12)
+    assert got["V_end"] == pytest.approx(ref["V_end"], rel=1e-9, abs=1e-300)
+    for name, r in ref["links"].items():
+        g = got["links"][name]
+        assert (g["sent"], g["delivered"], g["dropped"]) == (
+            r["sent"],
+            r["delivered"],
+            r["dropped"],
+        ), name
+        assert g["mean_latency"] == pytest.approx(r["mean_latency"], abs=1e-12), name
+        assert g["max_latency"] == pytest.approx(r["max_latency"], abs=1e-12), name

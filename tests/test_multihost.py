@@ -20,7 +20,7 @@ from typing import Any
 import netns
 import numpy as np
 import pytest
-from conftest import dectrig_json
+from conftest import assert_same_run, dectrig_json
 
 # Run == simulate is established on one host with this tolerance on instants.
 INSTANT_TOL = 1e-9
@@ -111,18 +111,7 @@ def test_virtual_time_across_four_hosts_is_the_single_host_result() -> None:
     print(f"\nvirtual, 10 s across four hosts: wall {got['wall_time']:.1f} s")
     assert got["clock"] == "virtual" and got["stopped"] is None and ref["stopped"] is None
     assert got["duration"] == ref["duration"] == 10.0
-    for g, r in zip(got["sensors"], ref["sensors"], strict=True):
-        assert g["transmissions"] == r["transmissions"], g["index"]
-        np.testing.assert_allclose(g["times"], r["times"], rtol=0, atol=INSTANT_TOL)
-    assert got["controller_updates"] == ref["controller_updates"]
-    assert got["V_end"] == pytest.approx(ref["V_end"], rel=1e-9)
-    for name, r in ref["links"].items():
-        g = got["links"][name]
-        assert (g["sent"], g["delivered"], g["dropped"]) == (
-            r["sent"],
-            r["delivered"],
-            r["dropped"],
-        ), name
+    assert_same_run(got, ref, tol=INSTANT_TOL)
 
 
 @pytest.mark.timeout(120)

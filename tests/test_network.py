@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import simulated
+from conftest import assert_same_run, simulated
 
 from dectrig_net.links import Link, ge_stationary_loss
 from dectrig_net.scenario import Jitter, LinkSpec, Loss
@@ -72,33 +72,6 @@ def run_many_at_once(*arglists: tuple[str, ...], timeout: float = 240.0) -> list
         assert p.returncode == 0, f"dectrig run {' '.join(a)} failed:\n{err}"
         outs.append(json.loads(out))
     return outs
-
-
-def assert_same_run(got: dict[str, Any], ref: dict[str, Any], *, tol: float) -> None:
-    """Same transmissions (counts, instants within ``tol``), updates, link stats and V."""
-    assert got["scenario"] == ref["scenario"] and got["duration"] == ref["duration"]
-    assert got["stopped"] == ref["stopped"]
-    for g, r in zip(got["sensors"], ref["sensors"], strict=True):
-        assert g["index"] == r["index"]
-        assert g["transmissions"] == r["transmissions"], f"sensor {g['index']}"
-        np.testing.assert_allclose(g["times"], r["times"], rtol=0, atol=tol)
-        assert g["w"] == pytest.approx(r["w"], abs=1e-15)
-        assert g["T"] == pytest.approx(r["T"], abs=1e-15)
-    assert got["controller_updates"] == ref["controller_updates"]
-    for g, r in zip(got.get("updates", []), ref.get("updates", []), strict=True):
-        assert g["time"] == pytest.approx(r["time"], abs=tol)
-        np.testing.assert_allclose(g["w"], r["w"], rtol=1e-12)
-        np.testing.assert_allclose(g["T"], r["T"], rtol=1e-12)
-    assert got["V_end"] == pytest.approx(ref["V_end"], rel=1e-9, abs=1e-300)
-    for name, r in ref["links"].items():
-        g = got["links"][name]
-        assert (g["sent"], g["delivered"], g["dropped"]) == (
-            r["sent"],
-            r["delivered"],
-            r["dropped"],
-        ), name
-        assert g["mean_latency"] == pytest.approx(r["mean_latency"], abs=1e-12), name
-        assert g["max_latency"] == pytest.approx(r["max_latency"], abs=1e-12), name
 
 
 def sensor_times(summary: dict[str, Any]) -> list[list[float]]:
