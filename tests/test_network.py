@@ -610,3 +610,46 @@ def test_a_role_with_another_seed_is_refused_before_the_start() -> None:
             p.wait(timeout=20)
             assert p.returncode == 1
     assert not processes_mentioning(run_id)
+
+
+# --------------------------------------------------------------------------------------
+# Progress on a terminal; clean output for scripts
+# --------------------------------------------------------------------------------------
+
+
+def _run_on_terminal(*args: str) -> tuple[int, str, str]:
+    """``dectrig run ARGS --no-viz`` with stderr on a pseudo-terminal (as in a shell)
+    and stdout on a pipe (as in ``| tee``); returns (exit code, stdout, terminal text)."""
+    import pty
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(
+        cli("run", *args, "--no-viz"), stdout=subprocess.PIPE, stderr=slave, text=True
+    )
+    os.close(slave)
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # EIO: every writer of the terminal has gone
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    out, _ = proc.communicate(timeout=30)
+    return proc.returncode, out, b"".join(chunks).decode(errors="replace")
+
+
+@pytest.mark.timeout(180)
+def test_progress_on_a_terminal_and_none_with_quiet_or_json() -> None:
+    rc, out, term = _run_on_terminal("batch-reactor", "--duration", "2")
+    assert rc == 0, term
+    shown = [line for line in term.replace("\r", "\n").splitlines() if "plant time" in line]
+    assert len(shown) >= 2, term  # it moves while the run goes on
+    assert "sensor" in out and "plant time" not in out  # the table on stdout, clean
+    for flag in ("--quiet", "--json"):
+        rc, out, term = _run_on_terminal("batch-reactor", "--duration", "1", flag)
+        assert rc == 0 and "plant time" not in term, (flag, term)
+    assert json.loads(out)["duration"] == 1.0  # --json: stdout is exactly the JSON
