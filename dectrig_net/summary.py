@@ -97,6 +97,13 @@ def format_human(s: dict[str, Any]) -> str:
         f"V(0) = {s['V0']:.6g}   V(end) = {s['V_end']:.6g}   "
         f"controller updates = {s['controller_updates']}",
     ]
+    if s.get("updates"):
+        last = s["updates"][-1]
+        lines.append(
+            "(w and T above are the initial values; after the last update, at "
+            f"{last['time']:.3f} s: w = {_fmt_list(last['w'], '.4f')}, "
+            f"T = {_fmt_list([1e3 * t for t in last['T']], '.2f')} ms)"
+        )
     links = {k: v for k, v in s.get("links", {}).items() if v["sent"]}
     if links:
         lines += [
@@ -127,3 +134,7 @@ def format_human(s: dict[str, Any]) -> str:
         lines.append(f"\nSTOPPED EARLY at t = {s['stopped']['time']:.9f} s: "
                      f"{s['stopped']['reason']}")
     return "\n".join(lines)
+
+
+def _fmt_list(xs: list[float], spec: str) -> str:
+    return "[" + ", ".join(format(x, spec) for x in xs) + "]"
