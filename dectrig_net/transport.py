@@ -78,6 +78,9 @@ def make_config(
         cfg.insert_json5("transport/link/tx/keep_alive", json.dumps(4))
     if mode == "router":
         cfg.insert_json5("adminspace/enabled", "true")
+        # With scouting off there is nobody to find: opening would wait out the
+        # default 500 ms scouting delay for nothing, on every run.
+        cfg.insert_json5("scouting/delay", "0")
     else:
         # A role may start a moment before its router is reachable: retry.
         cfg.insert_json5("connect/timeout_ms", json.dumps(10_000))

@@ -18,7 +18,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from dectrig_net.protocol import Envelope, Out
@@ -48,6 +47,10 @@ class Propagator:
         if self._expm is not None:
             z = np.concatenate([x0, u])
             return (self._expm @ z).T
+        # Imported here: scipy.integrate adds ~25 ms of start-up to every process,
+        # and LTI plants (and the other roles) never need it.
+        from scipy.integrate import solve_ivp
+
         sol = solve_ivp(
             lambda _t, x: self.system.f(x, u),
             (0.0, self.h),
