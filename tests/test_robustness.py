@@ -837,3 +837,25 @@ def test_run_with_a_mutated_scenario_fails_before_any_process(text: str) -> None
 @given(st.binary(max_size=300) | st.text(max_size=300))
 def test_run_with_random_input_fails_before_any_process(data: str | bytes) -> None:
     _check_run_cli(data)
+
+
+@pytest.mark.timeout(150)
+def test_a_sensor_lost_under_continue_leaves_a_complete_recording(tmp_path: Path) -> None:
+    """The logger must not wait for a report that a lost sensor can never send."""
+    record = tmp_path / "run.rrd"
+    with started("batch-reactor", "--record", str(record), "--json", "--duration", "6",
+                 "--on-fault", "continue", names=[*ROLES4, "logger"]) as run:
+        with watching(run) as w:
+            w.wait_steps(300)
+            os.kill(run.scan()["sensor/4"], signal.SIGKILL)
+            rc = run.wait(90)
+        stderr = run.stderr()
+        assert rc == 0 and "Traceback" not in stderr, stderr
+        assert "incomplete" not in stderr and "warning" not in stderr, stderr
+        s = run.summary()
+        assert "sensor/4" in s["lost"]
+        rec = s["recording"]
+        # every observation the surviving roles reported sending is in the file
+        assert rec["observations"] >= rec["expected"] > 0, rec
+        run.assert_no_process_left()
+    assert_recording_verifies(record)

@@ -61,6 +61,7 @@ class LoggerNode:
         self.record = None if record is None else Path(record).absolute()
         self.names = role_names(setup.n)
         self.reports: dict[str, dict[str, Any]] = {}
+        self.gone: set[str] = set()  # roles lost mid-run: no report will come
         self.clock: str | None = None
         self.t_end: float | None = None
         self.stopped: str | None = None
@@ -98,7 +99,7 @@ class LoggerNode:
     # -- the loop ------------------------------------------------------------
     def expected(self) -> int | None:
         """Observations the roles say they sent, once every report is in."""
-        if set(self.names) - set(self.reports):
+        if set(self.names) - self.gone - set(self.reports):
             return None
         return sum(int(r.get("obs_sent", 0)) for r in self.reports.values())
 
@@ -189,6 +190,10 @@ class LoggerNode:
             self.recorder.log_meta(self.rec, self.meta)
         elif key.endswith("ctl/finish"):
             self.t_end = float(o["t_end"])
+            # Roles lost mid-run (--on-fault continue) send no report: do not wait for one.
+            lost = o.get("lost")
+            if isinstance(lost, list):
+                self.gone |= {str(r) for r in lost} & set(self.names)
             if o.get("stopped") and self.stopped is None:
                 self.stopped = str(o["stopped"])
         elif key.endswith("ctl/halt"):
