@@ -4,16 +4,24 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import subprocess
 import sys
 from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from dectrig_net.engine import simulate
 from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
+
+# CI explores the same examples every time (HYPOTHESIS_PROFILE=ci, set by .ci/run), so
+# that a landing is judged on the code, not on a lucky draw; elsewhere every run
+# draws new examples and keeps looking for failures.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 def dectrig(
