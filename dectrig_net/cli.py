@@ -374,7 +374,17 @@ def supervise(
     """Drive a run whose roles were started by hand, and print its summary."""
     from dectrig_net.node import RunAborted, install_signal_handlers
     from dectrig_net.node import supervise as sup
+    from dectrig_net.transport import TransportError, check_endpoint, check_run_id
 
+    if clock not in ("virtual", "realtime"):
+        raise fail(f"--clock: expected virtual or realtime, got {clock!r}")
+    if not (0.001 <= speed <= 1000):
+        raise fail(f"--speed: expected a number in [0.001, 1000], got {speed}")
+    try:
+        check_endpoint(connect)
+        check_run_id(run_id)
+    except TransportError as exc:
+        raise fail(str(exc)) from None
     _check_fault_options(lease, on_fault)
     setup = _setup(scenario, seed, duration)
     install_signal_handlers()
@@ -384,6 +394,8 @@ def supervise(
         )
     except RunAborted as exc:
         raise fail(f"run failed: {exc}", 1) from None
+    except TransportError as exc:
+        raise fail(str(exc), 1) from None
     _emit(summary, as_json)
 
 

@@ -40,7 +40,15 @@ from dectrig_net.protocol import (
     validate_body,
 )
 from dectrig_net.roles import Setup, make_runner, role_names
-from dectrig_net.transport import MAX_PAYLOAD, Bus, Inbound, decode, finite_or_none, run_key
+from dectrig_net.transport import (
+    MAX_PAYLOAD,
+    Bus,
+    Inbound,
+    TransportError,
+    decode,
+    finite_or_none,
+    run_key,
+)
 
 START_TIMEOUT = 60.0  # a role waits this long for the supervisor's start
 # zenoh's own transport lease: a process that stops answering (hung, SIGSTOP) is dropped
@@ -490,7 +498,11 @@ def run_role(
 ) -> int:
     """Entry point of ``dectrig plant|controller|sensor``."""
     install_signal_handlers()
-    bus = Bus(connect, run_id, lease_ms=round(1000 * lease))
+    try:
+        bus = Bus(connect, run_id, lease_ms=round(1000 * lease))
+    except TransportError as exc:
+        say(f"dectrig {name}: {exc}")
+        return 1
     try:
         RoleNode(setup, name, bus, key=run_key(), lease=lease).serve()
         time.sleep(0.05)  # let the last publications leave before closing

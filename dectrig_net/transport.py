@@ -125,11 +125,19 @@ class Bus:
     def __init__(self, connect: str, run_id: str, lease_ms: int | None = None) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.run_id = check_run_id(run_id)
-        self.session = zenoh.open(
-            make_config(
-                "client", connect=[connect], namespace=namespace_for(run_id), lease_ms=lease_ms
+        try:
+            self.session = zenoh.open(
+                make_config(
+                    "client", connect=[connect], namespace=namespace_for(run_id),
+                    lease_ms=lease_ms,
+                )
             )
-        )
+        except Exception as exc:  # zenoh.ZError; its text ends in a Rust source location
+            reason = str(exc).split(" at /", 1)[0]
+            raise TransportError(
+                f"cannot connect to the router at {connect} ({reason}); is it running, "
+                "and is this its endpoint?"
+            ) from None
         self.queue: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[Any] = []

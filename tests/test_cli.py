@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -86,3 +89,35 @@ def test_simulate_json_schema() -> None:
     assert e["index"] == 1 and e["transmissions"] == len(e["times"])
     u = dectrig_json("simulate", "nonlinear-updates", "--duration", "2")
     assert u["updates"] and {"time", "w", "T", "V_s"} <= set(u["updates"][0])
+
+
+@pytest.mark.timeout(90)
+def test_a_role_without_a_router_says_so_in_one_line() -> None:
+    """Every process that connects to a router fails cleanly when there is none."""
+    with socket.socket() as s:  # a loopback port that nobody listens on
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    common = ["batch-reactor", "--connect", endpoint, "--run-id", "no-router"]
+    commands = {
+        "plant": ["plant", *common],
+        "sensor/2": ["sensor", *common, "--index", "2"],
+        "controller": ["controller", *common],
+        "logger": ["logger", *common, "--record", "/tmp/dectrig-no-router.rrd"],
+        "supervise": ["supervise", *common],
+    }
+    # At once: each waits out the connect timeout (10 s) before it gives up.
+    procs = {
+        name: subprocess.Popen(
+            [sys.executable, "-m", "dectrig_net", *argv],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for name, argv in commands.items()
+    }
+    for name, p in procs.items():
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 1, (name, err)
+        assert out == "" and "Traceback" not in err, (name, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and endpoint in lines[0] and "cannot connect" in lines[0], err

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 from dectrig_net.console import say
 from dectrig_net.node import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
-from dectrig_net.transport import Bus, Inbound, decode
+from dectrig_net.transport import Bus, Inbound, TransportError, decode
 
 try:
     from dectrig_net.transport import run_key
@@ -269,7 +269,11 @@ def run_logger(
     if record is None and not serve:
         say("dectrig logger: needs --record PATH or --serve")
         return 2
-    bus = Bus(connect, run_id)
+    try:
+        bus = Bus(connect, run_id)
+    except TransportError as exc:
+        say(f"dectrig logger: {exc}")
+        return 1
     node: LoggerNode | None = None
     try:
         node = LoggerNode(setup, bus, run_id, record=record, serve=serve, port=port)
