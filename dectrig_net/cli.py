@@ -227,8 +227,13 @@ def run(
     setup = _setup(scenario, seed, duration, set_)
     logger_args = None
     if not no_viz:
-        from viz.sinks import default_record_path, logger_cli_args
+        from viz.sinks import check_record_path, default_record_path, logger_cli_args
 
+        if record is not None:
+            try:
+                check_record_path(record)
+            except ValueError as exc:
+                raise fail(str(exc)) from None
         if record is None and not serve:
             record = default_record_path(setup.scenario.name)
             if not as_json and not quiet:
@@ -451,6 +456,8 @@ def report(
             typer.echo(str(path))
     except RecordingError as exc:
         raise fail(str(exc)) from None
+    except OSError as exc:
+        raise fail(f"--out {out}: cannot write the figures there ({exc.strerror})", 1) from None
 
 
 def main() -> None:

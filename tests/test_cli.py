@@ -121,3 +121,19 @@ def test_a_role_without_a_router_says_so_in_one_line() -> None:
         assert out == "" and "Traceback" not in err, (name, err)
         lines = err.strip().splitlines()
         assert len(lines) == 1 and endpoint in lines[0] and "cannot connect" in lines[0], err
+
+
+def test_an_unwritable_recording_path_is_refused_before_the_run(tmp_path: Path) -> None:
+    for bad, why in (("/proc/dectrig-x.rrd", "cannot write there"), (str(tmp_path), "directory")):
+        proc = dectrig("run", "batch-reactor", "--record", bad, "--duration", "0.5")
+        assert proc.returncode == 2 and proc.stdout == "", proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "--record" in lines[0] and why in lines[0], proc.stderr
+
+
+def test_report_into_an_unwritable_directory_is_one_line(tmp_path: Path) -> None:
+    record = tmp_path / "r.rrd"
+    dectrig("run", "batch-reactor", "--record", str(record), "--duration", "0.3", check=True)
+    proc = dectrig("report", str(record), "-o", "/proc/dectrig-figures")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.strip().startswith("error: --out /proc/dectrig-figures: cannot write")

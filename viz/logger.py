@@ -276,7 +276,11 @@ def run_logger(
         return 1
     node: LoggerNode | None = None
     try:
-        node = LoggerNode(setup, bus, run_id, record=record, serve=serve, port=port)
+        try:
+            node = LoggerNode(setup, bus, run_id, record=record, serve=serve, port=port)
+        except RuntimeError as exc:  # rerun cannot open a sink (file or port)
+            say(f"dectrig logger: cannot record or serve: {exc}")
+            return 1
         code = node.serve()
         time.sleep(0.05)  # let report/logger leave before the session closes
         return code

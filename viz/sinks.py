@@ -31,6 +31,26 @@ def default_record_path(scenario_name: str, runs_dir: Path = RUNS_DIR) -> Path:
     return path
 
 
+def check_record_path(record: Path) -> Path:
+    """``record`` made ready to write (parent directories created), or ValueError saying
+    why not: checked before any process starts, so a typo does not cost a run."""
+    record = Path(record)
+    if record.is_dir():
+        raise ValueError(f"--record {record}: is a directory; give a file path (.rrd)")
+    existed = record.exists()
+    try:
+        record.parent.mkdir(parents=True, exist_ok=True)
+        # Opening is the only honest test (permissions, read-only or virtual file
+        # systems); append mode leaves an existing file as it is.
+        with open(record, "ab"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"--record {record}: cannot write there ({exc.strerror})") from None
+    if not existed:
+        record.unlink()
+    return record
+
+
 def logger_cli_args(record: Path | None, serve: bool) -> list[str]:
     """The argv tail of ``dectrig logger`` for these sinks."""
     args: list[str] = []
