@@ -65,6 +65,13 @@ def _check_fault_options(lease: float, on_fault: str = "stop") -> None:
         raise fail(f"--on-fault: expected stop or continue, got {on_fault!r}")
 
 
+def _check_clock_options(clock: str, speed: float) -> None:
+    if clock not in ("virtual", "realtime"):
+        raise fail(f"--clock: expected virtual or realtime, got {clock!r}")
+    if not (0.001 <= speed <= 1000):
+        raise fail(f"--speed: expected a number in [0.001, 1000], got {speed}")
+
+
 def fail(message: str, code: int = 2) -> typer.Exit:
     typer.echo(f"error: {message}", err=True)
     return typer.Exit(code)
@@ -215,10 +222,7 @@ def run(
     from dectrig_net.node import RunAborted, install_signal_handlers
     from dectrig_net.transport import TransportError, check_endpoint
 
-    if clock not in ("virtual", "realtime"):
-        raise fail(f"--clock: expected virtual or realtime, got {clock!r}")
-    if not (0.001 <= speed <= 1000):
-        raise fail(f"--speed: expected a number in [0.001, 1000], got {speed}")
+    _check_clock_options(clock, speed)
     try:
         check_endpoint(listen)
     except TransportError as exc:
@@ -381,10 +385,7 @@ def supervise(
     from dectrig_net.node import supervise as sup
     from dectrig_net.transport import TransportError, check_endpoint, check_run_id
 
-    if clock not in ("virtual", "realtime"):
-        raise fail(f"--clock: expected virtual or realtime, got {clock!r}")
-    if not (0.001 <= speed <= 1000):
-        raise fail(f"--speed: expected a number in [0.001, 1000], got {speed}")
+    _check_clock_options(clock, speed)
     try:
         check_endpoint(connect)
         check_run_id(run_id)
