@@ -1,4 +1,15 @@
-"""The run summary: one schema for ``simulate``, ``run`` and ``inspect``."""
+"""The run summary: one schema for ``simulate``, ``run`` and ``inspect``.
+
+Always present: ``scenario``, ``duration``, ``trigger``, ``seed``, ``clock``, ``V0``,
+``V_end``, ``controller_updates``, ``stopped`` (None, or {reason, time}), ``sensors``
+(per sensor: index, w, T, transmissions, min_interval, mean_interval, times), ``links``
+(per link: sent, delivered, dropped, mean_latency, max_latency; in real time also
+transport_mean, transport_max), ``coordination`` and ``wall_time``. Only when they
+apply: ``updates`` (Theorem 3), ``lost`` (roles lost mid-run), ``malformed`` (networked
+runs: rejected
+messages per role), ``delays`` (real time: trigger to send, send to actuation) and
+``recording`` (the logger's report). Times are plant seconds unless named otherwise.
+"""
 
 from __future__ import annotations
 
