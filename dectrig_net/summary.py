@@ -6,8 +6,7 @@ Always present: ``scenario``, ``duration``, ``trigger``, ``seed``, ``clock``, ``
 (per link: sent, delivered, dropped, mean_latency, max_latency; in real time also
 transport_mean, transport_max), ``coordination`` and ``wall_time``. Only when they
 apply: ``updates`` (Theorem 3), ``lost`` (roles lost mid-run), ``malformed`` (networked
-runs: rejected
-messages per role), ``delays`` (real time: trigger to send, send to actuation) and
+runs: rejected messages per role), ``delays`` (real time: trigger to send, send to actuation) and
 ``recording`` (the logger's report). Times are plant seconds unless named otherwise.
 """
 
