@@ -40,6 +40,7 @@ from dectrig_net.protocol import (
     validate_body,
 )
 from dectrig_net.roles import Setup, make_runner, role_names
+from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import (
     MAX_PAYLOAD,
     Bus,
@@ -156,11 +157,12 @@ class RoleNode:
     runner: RoleRunner = field(init=False)
     malformed: int = 0
     obs_sent: int = 0
-    transport: dict[str, list[float]] = field(default_factory=dict)  # link -> wall latencies
+    # link -> its measured wall latencies (real time), in bounded memory
+    transport: dict[str, DelayHistogram] = field(default_factory=dict)
     early: list[Inbound] = field(default_factory=list)  # received before the start
     # Real time only, in wall seconds: ideal trigger instant -> the send really done
     # (sensors), and a sensor's send -> the input applied (plant).
-    delays: dict[str, list[float]] = field(default_factory=dict)
+    delays: dict[str, DelayHistogram] = field(default_factory=dict)
     key: str = ""  # the run's key: messages without it are foreign (counted, ignored)
     lease: float = DEFAULT_LEASE
     # src -> (lowest seq not yet seen, seqs seen above it): rejects replays and duplicates
@@ -236,7 +238,7 @@ class RoleNode:
             arrival = (msg.arrival - wall0) * speed
             link = self._link_in(env)
             if link:
-                self.transport.setdefault(link, []).append((arrival - env.sent) / speed)
+                self.transport.setdefault(link, DelayHistogram()).add((arrival - env.sent) / speed)
             env = Envelope(
                 env.kind,
                 env.src,
@@ -446,11 +448,13 @@ class RoleNode:
         """Real-time instrumentation: how late the network sends and the actuation are."""
         done = (time.time() - wall0) * speed  # plant time once the publications are out
         if ideal <= now and any(e.kind == "tx" for e in sent):
-            self.delays.setdefault("send_delay", []).append((done - ideal) / speed)
+            self.delays.setdefault("send_delay", DelayHistogram()).add((done - ideal) / speed)
         for e in applied:
             t_tx = e.body.get("t_tx")
             if isinstance(t_tx, (int, float)) and math.isfinite(t_tx):
-                self.delays.setdefault("actuation_delay", []).append((done - t_tx) / speed)
+                self.delays.setdefault("actuation_delay", DelayHistogram()).add(
+                    (done - t_tx) / speed
+                )
 
     def _linger(self, timeout: float = 10.0) -> None:
         """Stay connected until the supervisor ends the run, so that leaving is not
@@ -486,9 +490,9 @@ class RoleNode:
         rep["malformed"] = self.malformed
         rep["obs_sent"] = self.obs_sent
         if self.transport:
-            rep["transport"] = {k: [sum(v) / len(v), max(v)] for k, v in self.transport.items()}
+            rep["transport"] = {k: [h.mean, h.high] for k, h in self.transport.items()}
         if self.delays:
-            rep["delays"] = self.delays
+            rep["delays"] = {k: h.to_wire() for k, h in self.delays.items()}
         rep["k"] = self.key
         self.bus.publish(f"report/{self.name}", rep)
 
@@ -749,21 +753,20 @@ class Supervisor:
             }
         if self.malformed:
             summary.setdefault("malformed", {})["supervisor"] = self.malformed
-        delays: dict[str, list[float]] = {}
+        delays: dict[str, DelayHistogram] = {}
         for rep in reports.values():
-            for kind, values in rep.get("delays", {}).items():
-                delays.setdefault(kind, []).extend(float(v) for v in values)
+            for kind, wire in rep.get("delays", {}).items():
+                try:
+                    delays.setdefault(str(kind), DelayHistogram()).merge(
+                        DelayHistogram.from_wire(wire)
+                    )
+                except (ValueError, AttributeError):
+                    self.malformed += 1
         if delays:  # real time only: the pooled distribution over every role, wall seconds
-            import numpy as np
-
             summary["delays"] = {
-                kind: {
-                    "n": len(v),
-                    "p50": float(np.percentile(v, 50)),
-                    "p99": float(np.percentile(v, 99)),
-                    "max": max(v),
-                }
-                for kind, v in delays.items()
+                kind: {"n": h.n, "p50": h.quantile(0.5), "p99": h.quantile(0.99), "max": h.high}
+                for kind, h in delays.items()
+                if h.n
             }
         return summary
 
