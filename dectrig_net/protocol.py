@@ -129,7 +129,7 @@ def validate_body(env: Envelope) -> None:
         if not finite(b.get("V_s")):
             raise ValueError("bad parameters")
     elif env.kind == "segment":
-        if not isinstance(b.get("coeffs"), list):
+        if not isinstance(b.get("coeffs"), str):
             raise ValueError("bad segment")
 
 

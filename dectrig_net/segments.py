@@ -10,6 +10,7 @@ finding on it, with no time quantisation.
 
 from __future__ import annotations
 
+import base64
 import math
 from bisect import bisect_right
 from collections.abc import Callable
@@ -109,16 +110,27 @@ class Segment:
             "t0": self.t0,
             "h": self.h,
             "comps": list(self.comps),
-            "coeffs": self.coeffs.tolist(),
+            # float64 little-endian, base64: exact like JSON's repr, at 40 % of its size
+            # (the plant sends a segment to every sensor on each input change).
+            "coeffs": base64.b64encode(self.coeffs.astype("<f8").tobytes()).decode("ascii"),
         }
 
     @staticmethod
     def from_wire(d: dict[str, object]) -> Segment:
-        coeffs = np.asarray(d["coeffs"], dtype=float)
         comps = tuple(int(c) for c in d["comps"])  # type: ignore[union-attr]
-        t0, h = float(d["t0"]), float(d["h"])  # type: ignore[arg-type]
-        if coeffs.shape != (len(comps), NODES) or not (h > 0 and math.isfinite(t0)):
+        raw, size = d["coeffs"], 8 * len(comps) * NODES
+        if not isinstance(raw, str) or len(raw) != 4 * math.ceil(size / 3):
+            raise ValueError("segment coefficients are not a base64 float64 array of its shape")
+        try:
+            data = base64.b64decode(raw, validate=True)
+        except ValueError:
+            raise ValueError("segment coefficients are not base64") from None
+        if len(data) != size:
             raise ValueError("segment has the wrong shape")
+        coeffs = np.frombuffer(data, dtype="<f8").astype(float).reshape(len(comps), NODES)
+        t0, h = float(d["t0"]), float(d["h"])  # type: ignore[arg-type]
+        if not (h > 0 and math.isfinite(t0)):
+            raise ValueError("segment has a bad start or length")
         if not np.all(np.isfinite(coeffs)):
             raise ValueError("segment has non-finite coefficients")
         return Segment(t0, h, comps, coeffs)

@@ -1,6 +1,8 @@
-"""The fast single-component crossing search gives the general search's answer."""
+"""Segments: the fast crossing search gives the general answer; the wire form is exact."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -62,3 +64,37 @@ def test_fast_search_equals_general_search(seed: int) -> None:
                     assert abs(got - ref) < 1e-12, (got, ref)
                     assert g(np.array([got]))[0] >= 0.0
     assert found > 50  # the cases really exercise crossings
+
+
+def test_the_wire_form_is_exact_and_compact() -> None:
+    for seg in _segments(20, seed=5):
+        wire = json.loads(json.dumps(seg.to_wire()))
+        back = Segment.from_wire(wire)
+        assert back.coeffs.tobytes() == seg.coeffs.tobytes()  # bit for bit
+        assert (back.t0, back.h, back.comps) == (seg.t0, seg.h, seg.comps)
+        # the point of base64: well under what JSON numbers would take
+        assert len(json.dumps(wire)) < 0.6 * len(json.dumps(seg.coeffs.tolist()))
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"coeffs": [1.0, 2.0]},  # the old list form
+        {"coeffs": "not base64!"},
+        {"coeffs": "AAAA"},  # valid base64, wrong size
+        {"comps": [0, 1]},  # shape disagrees with the data
+        {"h": 0.0},
+        {"t0": float("nan")},
+    ],
+)
+def test_a_broken_segment_is_refused(change: dict[str, object]) -> None:
+    wire = {**_segments(1, seed=6)[0].to_wire(), **change}
+    with pytest.raises(ValueError):
+        Segment.from_wire(wire)
+
+
+def test_non_finite_coefficients_are_refused() -> None:
+    seg = _segments(1, seed=7)[0]
+    seg.coeffs[0, 3] = np.inf
+    with pytest.raises(ValueError):
+        Segment.from_wire(seg.to_wire())
