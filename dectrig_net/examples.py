@@ -22,12 +22,11 @@ from dectrig_net.design import (
     as_finite_array,
     check_hurwitz,
     lyapunov_P,
-    quadratic_max_on_sphere,
     validated_Q,
     validated_sigma,
     validated_theta,
 )
-from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, Vector
+from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, QuadraticLyapunov, Vector
 
 # Section V-A, as printed (A, B) and with the sign correction of ERRATA.md (K).
 BATCH_REACTOR_A: tuple[tuple[float, ...], ...] = (
@@ -60,7 +59,7 @@ def batch_reactor(
 ERROR_BOUNDS: tuple[str, ...] = ("mu", "gamma-inverse")
 
 
-class CubicExample:
+class CubicExample(QuadraticLyapunov):
     """Section V-B: ``dx/dt = A x + [0, x1^3] + B u``, ``u = K x_s - x_{1,s}^3``.
 
     ``A = [[0, 1], [0, -1]]``, ``B = [0, 1]'``, ``Abar = A + BK`` Hurwitz,
@@ -211,13 +210,6 @@ class CubicExample:
         xs = np.asarray(x_s, dtype=float)
         return self.K @ xs - xs[0] ** 3
 
-    def V(self, x: Vector) -> float:
-        x = np.asarray(x, dtype=float)
-        return float(x @ self.P @ x)
-
-    def dVdx(self, x: Vector) -> Vector:
-        return 2.0 * self.P @ np.asarray(x, dtype=float)
-
     def M(self, c: float) -> Vector:
         return np.array([1.0 / (self.kappa_1 * self._h(c)), 1.0 / self.kappa_2])
 
@@ -235,9 +227,6 @@ class CubicExample:
 
     def _D2(self, c: float) -> float:
         return math.hypot(self._h(c), self.k2)
-
-    def V_max_on_sphere(self, center: Vector, radius: float) -> float:
-        return quadratic_max_on_sphere(self.P, center, radius)
 
 
 def cubic_example(

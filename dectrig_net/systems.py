@@ -66,7 +66,26 @@ class ControlSystem(Protocol):
         ...
 
 
-class LinearSystem:
+class QuadraticLyapunov:
+    """``V(x) = x'Px`` for a system that sets ``self.P``: V, its gradient and the exact
+    maximum of V over a sphere, shared by every system with a quadratic V."""
+
+    P: Matrix
+
+    def V(self, x: Vector) -> float:
+        x = np.asarray(x, dtype=float)
+        return float(x @ self.P @ x)
+
+    def dVdx(self, x: Vector) -> Vector:
+        return 2.0 * self.P @ np.asarray(x, dtype=float)
+
+    def V_max_on_sphere(self, center: Vector, radius: float) -> float:
+        from dectrig_net.design import quadratic_max_on_sphere  # design imports this module
+
+        return quadratic_max_on_sphere(self.P, center, radius)
+
+
+class LinearSystem(QuadraticLyapunov):
     """LTI plant ``dx/dt = A x + B u`` with ``u = K (x + x_e)`` (Section IV).
 
     ``V(x) = x'Px`` with ``P (A+BK) + (A+BK)'P = -Q`` (assumption A3). The bounds of
@@ -155,13 +174,6 @@ class LinearSystem:
     def k(self, x_s: Vector) -> Vector:
         return self.K @ np.asarray(x_s, dtype=float)
 
-    def V(self, x: Vector) -> float:
-        x = np.asarray(x, dtype=float)
-        return float(x @ self.P @ x)
-
-    def dVdx(self, x: Vector) -> Vector:
-        return 2.0 * self.P @ np.asarray(x, dtype=float)
-
     def M(self, c: float) -> Vector:
         return self._w.copy()
 
@@ -176,8 +188,3 @@ class LinearSystem:
 
     def D_i(self, c: float) -> Vector:
         return self._D_i.copy()
-
-    def V_max_on_sphere(self, center: Vector, radius: float) -> float:
-        from dectrig_net.design import quadratic_max_on_sphere
-
-        return quadratic_max_on_sphere(self.P, center, radius)
