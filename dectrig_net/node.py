@@ -37,9 +37,18 @@ from dectrig_net.protocol import (
     Grant,
     Out,
     RoleRunner,
+    finite,
     validate_body,
 )
-from dectrig_net.roles import Setup, make_runner, role_names
+from dectrig_net.roles import (
+    C2P_LINK,
+    Setup,
+    c2s_link,
+    make_runner,
+    role_names,
+    s2c_link,
+    sensor_name,
+)
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import (
     MAX_PAYLOAD,
@@ -88,10 +97,6 @@ def _allowed(src: str, dst: str, kind: str) -> bool:
     if dst.startswith("sensor/"):
         return (src, kind) in (("plant", "segment"), ("controller", "params"))
     return False
-
-
-def _finite(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def _count(x: Any) -> bool:
@@ -189,7 +194,7 @@ class RoleNode:
 
     def _destinations(self) -> list[str]:
         n = self.setup.n
-        sensors = [f"sensor/{i}" for i in range(1, n + 1)]
+        sensors = [sensor_name(i) for i in range(1, n + 1)]
         return {"plant": sensors, "controller": ["plant", *sensors]}.get(self.name, ["controller"])
 
     def _ready(self, with_logger: bool) -> bool:
@@ -252,11 +257,11 @@ class RoleNode:
 
     def _link_in(self, env: Envelope) -> str | None:
         if env.kind == "tx":
-            return f"sensor_to_controller/{env.src.split('/')[-1]}"
+            return s2c_link(int(env.src.split("/")[-1]))
         if env.kind == "u":
-            return "controller_to_plant"
+            return C2P_LINK
         if env.kind == "params":
-            return f"controller_to_sensors/{self.name.split('/')[-1]}"
+            return c2s_link(int(self.name.split("/")[-1]))
         return None
 
     def _publish(self, sent: list[Envelope], obs: list[Out]) -> None:
@@ -278,7 +283,7 @@ class RoleNode:
         """A grant of this run, strictly: steps and times only move forward."""
         step, t, expected, drop = o.get("step"), o.get("t"), o.get("expected"), o.get("drop", {})
         last_step, last_t = self._last_grant
-        if not (_count(step) and _finite(t) and _count(expected) and isinstance(drop, dict)):
+        if not (_count(step) and finite(t) and _count(expected) and isinstance(drop, dict)):
             return None
         if step <= last_step or t < last_t:
             return None
@@ -327,8 +332,8 @@ class RoleNode:
                 o = self._control(msg)
                 if o is not None and (
                     o.get("clock") == "virtual"
-                    or (o.get("clock") == "realtime" and _finite(o.get("wall0"))
-                        and _finite(o.get("speed")) and o["speed"] > 0)
+                    or (o.get("clock") == "realtime" and finite(o.get("wall0"))
+                        and finite(o.get("speed")) and o["speed"] > 0)
                 ):
                     return o
             elif msg.key.endswith("ctl/abort"):
@@ -361,7 +366,7 @@ class RoleNode:
                     self.malformed += 1
             elif key.endswith("ctl/finish"):
                 o = self._control(msg)
-                if o is not None and _finite(o.get("t_end")):
+                if o is not None and finite(o.get("t_end")):
                     self._finish(float(o["t_end"]))
                     return
             elif key.endswith("ctl/abort"):
@@ -415,7 +420,7 @@ class RoleNode:
                     self._supervisor_presence(msg)
                 elif key.endswith("ctl/finish"):
                     o = self._control(msg)
-                    if o is not None and _finite(o.get("t_end")):
+                    if o is not None and finite(o.get("t_end")):
                         self._finish(min(float(o["t_end"]), now))
                         return
                 msg = self.bus.get(0)
@@ -629,7 +634,7 @@ class Supervisor:
             if msg is None:
                 continue
             if msg.key.endswith("ctl/ready"):
-                o = self._parse(msg, logger_ok=True)
+                o = self._parse(msg)
                 if o is not None:
                     self._check_fingerprint(o)
                     ready.add(str(o.get("role")))
@@ -646,18 +651,9 @@ class Supervisor:
                 "scenario, --seed and --duration"
             )
 
-    def _parse(self, msg: Inbound, logger_ok: bool = False) -> dict[str, Any] | None:
-        """A message of this run on a supervisor key; anything else is counted and dropped.
-        The logger (viz) may not carry the run key: its ready and report are let through."""
+    def _parse(self, msg: Inbound) -> dict[str, Any] | None:
+        """A message of this run on a supervisor key; anything else is counted and dropped."""
         o = parse_control(msg.payload, self.key)
-        if o is None and logger_ok and len(msg.payload) <= MAX_PAYLOAD:
-            try:
-                p = decode(msg.payload)
-            except ValueError:
-                p = None
-            if isinstance(p, dict) and (p.get("role") == "logger"
-                                        or msg.key.endswith("report/logger")):
-                return p
         if o is None:
             self.malformed += 1
         return o
@@ -838,13 +834,13 @@ class Supervisor:
                         return exc.t, str(exc)
             elif msg.key.endswith("ctl/halt"):
                 o = self._parse(msg)
-                if o is not None and _finite(o.get("t")) and isinstance(o.get("reason"), str):
+                if o is not None and finite(o.get("t")) and isinstance(o.get("reason"), str):
                     return float(o["t"]), o["reason"]
             elif "report/" in msg.key:
                 self._take_report(msg)
             elif "status/" in msg.key:
                 o = self._parse(msg)
-                if o is None or not _finite(o.get("t")) or not _count(o.get("tx", 0)):
+                if o is None or not finite(o.get("t")) or not _count(o.get("tx", 0)):
                     continue
                 role = msg.key.split("status/", 1)[1]
                 self.tx_so_far[role] = int(o.get("tx", 0))  # also for a loss report
@@ -861,10 +857,10 @@ class Supervisor:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             msg = self.bus.get(0.2)
-            if msg is not None and msg.key.endswith("report/logger"):
-                rep = decode(msg.payload)
-                if isinstance(rep, dict):
-                    return rep
+            if msg is not None and "report/" in msg.key:
+                self._take_report(msg)
+                if self.logger_report is not None:
+                    return self.logger_report
         raise RunAborted(f"the logger did not finish its recording within {timeout:.0f} s")
 
     def _take_report(self, msg: Inbound) -> None:
@@ -873,13 +869,14 @@ class Supervisor:
             rep = decode(msg.payload)  # no size limit: a long run's report is big
         except ValueError:
             rep = None
-        if not isinstance(rep, dict) or (role != "logger" and rep.get("k") != self.key):
+        if not isinstance(rep, dict) or rep.get("k") != self.key:
             self.malformed += 1
             return
         if role in self.names:
             self.reports.setdefault(role, rep)  # the first of this run is the one
         elif role == "logger":
-            self.logger_report = rep
+            # it goes into the summary: the run's key must not
+            self.logger_report = {k: v for k, v in rep.items() if k != "k"}
         else:
             self.malformed += 1
 

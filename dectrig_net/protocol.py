@@ -107,12 +107,14 @@ class Role(Protocol):
         ...
 
 
+def finite(x: Any) -> bool:
+    """A finite JSON number (booleans are not numbers)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def validate_body(env: Envelope) -> None:
     """Check a delivered message's body; raise ValueError if it cannot be used."""
     b = env.body
-
-    def finite(x: Any) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
     if env.kind == "tx":
         if not (isinstance(b.get("index"), int) and finite(b.get("value"))):

@@ -24,14 +24,7 @@ from typing import TYPE_CHECKING, Any
 from dectrig_net.console import say
 from dectrig_net.node import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
-from dectrig_net.transport import Bus, Inbound, TransportError, decode
-
-try:
-    from dectrig_net.transport import run_key
-except ImportError:  # a tree without run keys: every message carries none
-
-    def run_key() -> str:
-        return ""
+from dectrig_net.transport import Bus, Inbound, TransportError, decode, run_key
 
 if TYPE_CHECKING:
     from viz.recorder import Recorder
@@ -242,6 +235,7 @@ class LoggerNode:
                 "observations": self.recorder.observations,
                 "expected": self.expected(),
                 "complete": problem is None,
+                "k": self.key,
             }
             if problem is not None:
                 report["problem"] = problem

@@ -11,7 +11,6 @@ must have recorded.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -289,5 +288,3 @@ class Recorder:
         self.cdf_dirty = False
 
 
-def finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
