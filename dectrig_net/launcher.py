@@ -94,13 +94,6 @@ class ProcessGroup:
                 return states
             time.sleep(0.02)
 
-    def failed(self) -> list[tuple[str, int]]:
-        return [
-            (n, p.returncode)
-            for n, p in self.procs.items()
-            if p.poll() is not None and p.returncode != 0
-        ]
-
     def close(self, order: list[str], grace: float = SHUTDOWN_GRACE) -> None:
         """Wait briefly for a clean exit, then SIGTERM, then SIGKILL; in ``order``."""
         names = [n for n in order if n in self.procs] + [n for n in self.procs if n not in order]
