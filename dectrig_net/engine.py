@@ -13,7 +13,7 @@ from typing import Any
 
 from dectrig_net.protocol import Coordinator, Out, RoleRunner
 from dectrig_net.roles import Setup, make_runner, role_names
-from dectrig_net.summary import build_summary, sensor_entry
+from dectrig_net.summary import build_summary, malformed_count, sensor_entry
 
 Observer = Callable[[str, list[Out]], None]
 
@@ -43,7 +43,7 @@ def summarize(
     malformed: dict[str, int] = {}
     for name, rep in reports.items():
         links.update(rep.get("links", {}))
-        malformed[name] = int(rep.get("rejected", 0)) + int(rep.get("malformed", 0))
+        malformed[name] = malformed_count(rep)
     for i in range(1, setup.n + 1):
         rep = reports.get(
             f"sensor/{i}",

@@ -17,6 +17,11 @@ from typing import Any
 import numpy as np
 
 
+def malformed_count(report: dict[str, Any]) -> int:
+    """Messages a role refused: rejected by its runner at delivery, or malformed on arrival."""
+    return int(report.get("rejected", 0)) + int(report.get("malformed", 0))
+
+
 def interval_stats(times: list[float], duration: float) -> tuple[float | None, float | None]:
     """Min and mean of the differences of consecutive transmission instants in [0, duration]."""
     ts = np.array([t for t in times if 0.0 <= t <= duration])

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from dectrig_net.summary import build_summary, sensor_entry
+from dectrig_net.summary import build_summary, malformed_count, sensor_entry
 from viz import schema
 
 RRD_MAGIC = b"RRF2"
@@ -213,7 +213,7 @@ def summary_of(rec: Recording) -> dict[str, Any]:
     malformed = None
     if reports:
         malformed = {
-            k: int(r.get("rejected", 0)) + int(r.get("malformed", 0)) for k, r in reports.items()
+            k: malformed_count(r) for k, r in reports.items()
         }
     stopped = result.get("stopped")
     out = build_summary(
@@ -245,6 +245,8 @@ def summary_of(rec: Recording) -> dict[str, Any]:
 
 
 def _sum(xs: list[float]) -> float:
+    """Left to right, as the link adds its latencies (builtin ``sum`` compensates from
+    Python 3.12 on, which would change the last bit and break exact equality)."""
     total = 0.0
     for x in xs:
         total += x
