@@ -65,6 +65,17 @@ def _check_fault_options(lease: float, on_fault: str = "stop") -> None:
         raise fail(f"--on-fault: expected stop or continue, got {on_fault!r}")
 
 
+def _check_connection(connect: str, run_id: str) -> None:
+    """--connect and --run-id of a process that joins a run."""
+    from dectrig_net.transport import TransportError, check_endpoint, check_run_id
+
+    try:
+        check_endpoint(connect)
+        check_run_id(run_id)
+    except TransportError as exc:
+        raise fail(str(exc)) from None
+
+
 def _check_clock_options(clock: str, speed: float) -> None:
     if clock not in ("virtual", "realtime"):
         raise fail(f"--clock: expected virtual or realtime, got {clock!r}")
@@ -313,13 +324,8 @@ def router(
 
 def _role(setup: Any, name: str, connect: str, run_id: str, lease: float) -> None:
     from dectrig_net.node import run_role
-    from dectrig_net.transport import TransportError, check_endpoint, check_run_id
 
-    try:
-        check_endpoint(connect)
-        check_run_id(run_id)
-    except TransportError as exc:
-        raise fail(str(exc)) from None
+    _check_connection(connect, run_id)
     _check_fault_options(lease)
     raise typer.Exit(run_role(setup, name, connect, run_id, lease))
 
@@ -383,14 +389,10 @@ def supervise(
     """Drive a run whose roles were started by hand, and print its summary."""
     from dectrig_net.node import RunAborted, install_signal_handlers
     from dectrig_net.node import supervise as sup
-    from dectrig_net.transport import TransportError, check_endpoint, check_run_id
+    from dectrig_net.transport import TransportError
 
     _check_clock_options(clock, speed)
-    try:
-        check_endpoint(connect)
-        check_run_id(run_id)
-    except TransportError as exc:
-        raise fail(str(exc)) from None
+    _check_connection(connect, run_id)
     _check_fault_options(lease, on_fault)
     setup = _setup(scenario, seed, duration)
     install_signal_handlers()
@@ -416,14 +418,9 @@ def logger(
     serve: Annotated[bool, typer.Option("--serve", help="Serve live (gRPC, 127.0.0.1)")] = False,
 ) -> None:
     """The Rerun logger process: subscribes to the run's telemetry and records or serves it."""
-    from dectrig_net.transport import TransportError, check_endpoint, check_run_id
     from viz.logger import run_logger
 
-    try:
-        check_endpoint(connect)
-        check_run_id(run_id)
-    except TransportError as exc:
-        raise fail(str(exc)) from None
+    _check_connection(connect, run_id)
     setup = _setup(scenario, seed, duration)
     raise typer.Exit(run_logger(setup, connect, run_id, record=record, serve=serve))
 
