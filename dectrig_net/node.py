@@ -270,7 +270,8 @@ class RoleNode:
         if obs:
             self.obs_sent += len(obs)
             self.bus.publish(
-                f"telemetry/{self.name}", {"role": self.name, "obs": [o.body for o in obs]}
+                f"telemetry/{self.name}",
+                {"role": self.name, "obs": [o.body for o in obs], "k": self.key},
             )
 
     def _control(self, msg: Inbound) -> dict[str, Any] | None:

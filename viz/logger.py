@@ -156,11 +156,10 @@ class LoggerNode:
         if not isinstance(o, dict):
             self.malformed += 1
             return None
-        is_telemetry = "/telemetry/" in f"/{key}"
-        if not is_telemetry and o.get("k", "") != self.key:
+        if o.get("k", "") != self.key:  # not of this run: telemetry included
             self.malformed += 1
             return None
-        if is_telemetry:
+        if "/telemetry/" in f"/{key}":
             for body in o.get("obs", []):
                 try:
                     self.recorder.add(body)
