@@ -1,118 +1,227 @@
-"""Benchmark (issue 3, point 7): the networked testbed against zenoh's own latency.
+"""Benchmark (issue 9, point 1 and 4): the networked testbed against zenoh's own latency.
 
 In one invocation it
 
-1. measures the zenoh one-way latency between two processes: a ping-pong over
-   a ``dectrig router`` on 127.0.0.1, with the same client sessions and
-   publisher options as the roles (``dectrig_net.transport.Bus``); one-way is
-   half the round trip. It is measured before and after the runs, since the
-   machine is shared and the latency drifts with its load;
-2. runs ``dectrig run batch-reactor`` networked in virtual time (default 10 s)
-   and prints wall time, plant seconds per wall second, coordination rounds and
-   messages per sensor transmission, and ``wall / (transmissions x 3 x one-way)``:
-   three hops per transmission (sensor -> controller -> plant -> sensors' new
-   segments) is the causal minimum, so the ratio says how far the coordination
-   is from it (target <= 3);
+1. measures the raw one-way latency L: half the round trip of a minimal
+   zenoh-python ping-pong between two processes on 127.0.0.1, the far end
+   republishing from inside its subscriber callback, no project code; peer to
+   peer (the router only for discovery) and as clients through a router; and
+   the same ping-pong through the project's Bus (sealing, JSON, admission).
+   Measured before and after the runs: the latency drifts with the load;
+2. runs ``dectrig run batch-reactor`` in virtual time (default 10 s, no
+   logger) and prints plant seconds per wall second, coordination rounds and
+   messages per sensor transmission, and ``wall / (transmissions x 3 x L)``
+   against both L: three hops per transmission (sensor -> controller -> plant
+   -> sensors' new segments) is the causal minimum (target <= 3 against the
+   lower L);
 3. runs it in real time and prints p50 / p99 of the delay from each ideal
-   trigger instant to the actual send, and of the actuation delay (a sensor's
-   send to the plant applying the resulting input), as the roles measured them.
+   trigger instant to the actual send (target p99 <= 5 L_peer), and of the
+   actuation delay, a sensor's send to the plant applying the resulting input,
+   two hops (target p50 <= 4 L_peer), as the roles measured them.
 
-    .venv/bin/python bench/bench_testbed.py [--duration 10] [--rt-duration 5] [--pings 400]
+    .venv/bin/python bench/bench_testbed.py [--duration 10] [--rt-duration 5] [--pings 500]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
+import socket
 import statistics
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 PING_KEY, PONG_KEY = "bench/ping", "bench/pong"
+WARMUP = 100
 
 
 def cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "dectrig_net", *args]
 
 
-def pong(endpoint: str, run_id: str, count: int) -> None:
-    """The far end of the ping-pong: echo every ping, until ``count`` of them or 60 s."""
+# -- the baseline: plain zenoh-python, no project code -----------------------------------
+def raw_config(mode: str, listen: list[str], connect: list[str]) -> Any:
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", json.dumps(mode != "client"))
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    if mode == "router":
+        c.insert_json5("scouting/delay", "0")
+    return c
+
+
+def raw_router(port: int) -> None:
+    """A plain zenoh router on 127.0.0.1:port, until killed."""
+    import zenoh
+
+    with zenoh.open(raw_config("router", [f"tcp/127.0.0.1:{port}"], [])):
+        time.sleep(600)
+
+
+def raw_pong(mode: str, endpoint: str, count: int) -> None:
+    """The far end: republish every ping from inside the subscriber callback."""
+    import zenoh
+
+    listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
+    with zenoh.open(raw_config(mode, listen, [endpoint])) as s:
+        pub = s.declare_publisher(PONG_KEY, express=True)
+        seen = threading.Event()
+        n = [0]
+
+        def echo(sample: Any) -> None:
+            pub.put(sample.payload)
+            n[0] += 1
+            if n[0] >= count:
+                seen.set()
+
+        sub = s.declare_subscriber(PING_KEY, echo)
+        seen.wait(120)
+        time.sleep(0.2)
+        del sub
+
+
+def raw_one_way(mode: str, pings: int) -> dict[str, float]:
+    """Half the round trip of a minimal zenoh ping-pong between two processes, as peers
+    (direct link, the router only for discovery) or as clients through the router."""
+    import zenoh
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    here = [sys.executable, __file__]
+    router = subprocess.Popen([*here, "--raw-router", str(port)])
+    far = None
+    try:
+        time.sleep(0.5)
+        far = subprocess.Popen([*here, "--raw-pong", mode, endpoint, str(pings + WARMUP)])
+        listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
+        with zenoh.open(raw_config(mode, listen, [endpoint])) as s:
+            got = threading.Event()
+            at = [0.0]
+
+            def on_pong(_sample: Any) -> None:
+                at[0] = time.perf_counter()
+                got.set()
+
+            sub = s.declare_subscriber(PONG_KEY, on_pong)
+            pub = s.declare_publisher(PING_KEY, express=True)
+            deadline = time.monotonic() + 30.0
+            while not pub.matching_status.matching:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the pong process did not come up within 30 s")
+                time.sleep(0.01)
+            time.sleep(0.3)  # and its publisher's route back to us
+            rtts = ping_loop(lambda: pub.put(b"x" * 64), got, at, pings)
+            del sub
+        return summarize_rtts(rtts)
+    finally:
+        for p in (far, router):
+            if p is not None:
+                p.kill()
+                p.wait()
+
+
+def ping_loop(
+    send: Callable[[], None], got: threading.Event, at: list[float], pings: int
+) -> list[float]:
+    rtts: list[float] = []
+    for k in range(pings + WARMUP):
+        got.clear()
+        t0 = time.perf_counter()
+        send()
+        if not got.wait(2.0):
+            raise RuntimeError(f"ping {k} got no answer within 2 s")
+        if k >= WARMUP:  # the first round trips set up routes and caches
+            rtts.append(at[0] - t0)
+        time.sleep(0.001)  # not back to back: the runs' traffic is not either
+    return rtts
+
+
+def summarize_rtts(rtts: list[float]) -> dict[str, float]:
+    rtts = sorted(rtts)
+    return {
+        "p50": statistics.median(rtts) / 2,
+        "p99": rtts[int(0.99 * (len(rtts) - 1))] / 2,
+        "samples": len(rtts),
+    }
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+# -- the same ping-pong through the project's Bus (sealing, JSON, admission) ----------------
+def bus_pong(endpoint: str, count: int) -> None:
     from dectrig_net.transport import Bus
 
-    bus = Bus(endpoint, run_id)
+    bus = Bus(endpoint, "bench", name="pong", key=BENCH_KEY, direct=True)
     try:
-        bus.subscribe(PING_KEY)
         bus.declare(PONG_KEY)
-        bus.token("alive/pong")
-        deadline = time.monotonic() + 60.0
-        seen = 0
-        while seen < count and time.monotonic() < deadline:
-            msg = bus.get(0.5)
-            if msg is not None:
-                bus.declare(PONG_KEY).put(msg.payload)
-                seen += 1
+        n = [0]
+        seen = threading.Event()
+
+        def echo(msg: Any) -> None:
+            bus.publish(PONG_KEY, msg.body)
+            n[0] += 1
+            if n[0] >= count:
+                seen.set()
+
+        bus.subscribe(PING_KEY, echo)
+        seen.wait(120)
+        time.sleep(0.2)
     finally:
         bus.close()
 
 
-def one_way_latency(pings: int) -> dict[str, float]:
-    """Median and p99 of half the round trip between this process and a pong process."""
+def bus_one_way(pings: int) -> dict[str, float]:
     from dectrig_net.transport import Bus
 
-    run_id = f"bench-ping-{os.getpid()}"
-    router = subprocess.Popen(
-        cli("router", "--listen", "tcp/127.0.0.1:0"), stdout=subprocess.PIPE, text=True
-    )
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    here = [sys.executable, __file__]
+    router = subprocess.Popen([*here, "--raw-router", str(port)])
     far = None
     bus = None
-    warmup = 100  # the first round trips set up routes and caches
     try:
-        assert router.stdout is not None
-        endpoint = router.stdout.readline().strip()
-        far = subprocess.Popen(
-            [sys.executable, __file__, "--pong", endpoint, run_id, str(pings + warmup)]
-        )
-        bus = Bus(endpoint, run_id)
-        bus.subscribe(PONG_KEY)
-        pub = bus.declare(PING_KEY)
+        time.sleep(0.5)
+        far = subprocess.Popen([*here, "--bus-pong", endpoint, str(pings + WARMUP)])
+        bus = Bus(endpoint, "bench", name="ping", key=BENCH_KEY, direct=True)
+        got = threading.Event()
+        at = [0.0]
+
+        def on_pong(_msg: Any) -> None:
+            at[0] = time.perf_counter()
+            got.set()
+
+        bus.subscribe(PONG_KEY, on_pong)
         deadline = time.monotonic() + 30.0
-        while not pub.matching_status.matching:  # the pong's subscriber is known
+        while not bus.matched(PING_KEY):
             if time.monotonic() > deadline:
                 raise RuntimeError("the pong process did not come up within 30 s")
-            time.sleep(0.02)
-        time.sleep(0.2)  # and its publisher's route back to us
-        rtts: list[float] = []
-        payload = b"x" * 64
-        for k in range(pings + warmup):
-            t0 = time.perf_counter()
-            pub.put(payload)
-            msg = bus.get(2.0)
-            rtt = time.perf_counter() - t0
-            if msg is None:
-                raise RuntimeError(f"ping {k} got no answer within 2 s")
-            if k >= warmup:
-                rtts.append(rtt)
-            time.sleep(0.001)  # not back to back: the runs' traffic is not either
-        rtts.sort()
-        return {
-            "one_way_p50": statistics.median(rtts) / 2,
-            "one_way_p99": rtts[int(0.99 * (len(rtts) - 1))] / 2,
-            "samples": len(rtts),
-        }
+            time.sleep(0.01)
+        time.sleep(0.3)
+        body = {"x": "y" * 40}  # about 64 bytes of JSON, as the raw ping
+        b = bus
+        return summarize_rtts(ping_loop(lambda: b.publish(PING_KEY, body), got, at, pings))
     finally:
         if bus is not None:
             bus.close()
         for p in (far, router):
             if p is not None:
-                p.terminate()
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+                p.kill()
+                p.wait()
+
+
+BENCH_KEY = bytes(range(32))
 
 
 def networked(*args: str) -> tuple[dict[str, Any], float]:
@@ -129,50 +238,70 @@ def networked(*args: str) -> tuple[dict[str, Any], float]:
     return json.loads(proc.stdout), total
 
 
+def latencies(pings: int) -> dict[str, dict[str, float]]:
+    return {
+        "peer": raw_one_way("peer", pings),
+        "router": raw_one_way("client", pings),
+        "bus": bus_one_way(pings),
+    }
+
+
 def main() -> None:
-    if len(sys.argv) == 5 and sys.argv[1] == "--pong":
-        pong(sys.argv[2], sys.argv[3], int(sys.argv[4]))
+    if sys.argv[1:2] == ["--raw-router"]:
+        raw_router(int(sys.argv[2]))
+        return
+    if sys.argv[1:2] == ["--raw-pong"]:
+        raw_pong(sys.argv[2], sys.argv[3], int(sys.argv[4]))
+        return
+    if sys.argv[1:2] == ["--bus-pong"]:
+        bus_pong(sys.argv[2], int(sys.argv[3]))
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rt-duration", type=float, default=5.0)
     ap.add_argument("--speed", type=float, default=1.0)
-    ap.add_argument("--pings", type=int, default=400)
+    ap.add_argument("--pings", type=int, default=500)
     args = ap.parse_args()
 
-    before = one_way_latency(args.pings)
+    before = latencies(args.pings)
     virt, total = networked("--duration", str(args.duration))
-    after = one_way_latency(args.pings)
-    one_way = 0.5 * (before["one_way_p50"] + after["one_way_p50"])
+    after = latencies(args.pings)
+    L = {k: 0.5 * (before[k]["p50"] + after[k]["p50"]) for k in before}
+
+    print(f"one-way latency L = half a ping-pong round trip, 64 B, {args.pings} samples "
+          "after a warm-up, before and after the runs:")
+    labels = {
+        "peer": "plain zenoh, peer to peer",
+        "router": "plain zenoh, through a router",
+        "bus": "the project's Bus (sealed JSON)",
+    }
+    for k, label in labels.items():
+        print(
+            f"  {label:<32} p50 {1e6 * before[k]['p50']:7.1f} / {1e6 * after[k]['p50']:7.1f} us"
+            f"   p99 {1e6 * before[k]['p99']:7.1f} / {1e6 * after[k]['p99']:7.1f} us"
+        )
+    print(f"  the Bus costs {L['bus'] / L['peer']:.2f} x plain zenoh peer to peer")
 
     tx = sum(s["transmissions"] for s in virt["sensors"])
     wall = float(virt["wall_time"])
     coord = virt["coordination"]
-    print(f"zenoh one-way latency (ping-pong over a router, 64 B, {before['samples']} samples):")
-    for name, m in (("before", before), ("after", after)):
-        print(
-            f"  {name:<6} p50 {1e6 * m['one_way_p50']:8.1f} us   "
-            f"p99 {1e6 * m['one_way_p99']:8.1f} us"
-        )
-    print(f"\nvirtual time, batch-reactor, {args.duration} s of plant time:")
-    print(f"  wall time of the run       {wall:8.2f} s  (with process start-up {total:.2f} s)")
-    print(f"  plant s per wall s         {args.duration / wall:8.3f}")
-    print(f"  sensor transmissions       {tx:8d}")
-    print(f"  coordination rounds        {coord['rounds']:8d}  ({coord['rounds'] / tx:.2f} per tx)")
+    print(f"\nvirtual time, batch-reactor, {args.duration} s of plant time, no logger:")
+    print(f"  wall time of the run           {wall:8.2f} s  (with start-up {total:.2f} s)")
+    print(f"  plant s per wall s             {args.duration / wall:8.3f}")
+    print(f"  sensor transmissions           {tx:8d}")
     print(
-        f"  coordination messages      {coord['messages']:8d}  "
+        f"  coordination rounds            {coord['rounds']:8d}  "
+        f"({coord['rounds'] / tx:.2f} per tx)"
+    )
+    print(
+        f"  coordination messages          {coord['messages']:8d}  "
         f"({coord['messages'] / tx:.2f} per tx)"
     )
-    print(
-        f"  wall / (tx x 3 x one-way)  {wall / (tx * 3 * one_way):8.2f}  "
-        f"(one-way {1e6 * one_way:.1f} us, mean of the two medians; target <= 3)"
-    )
-    # The latency drifts with the load of a shared machine: the ratio at either end.
-    lo, hi = sorted((before["one_way_p50"], after["one_way_p50"]))
-    print(
-        f"  ... with the lower / higher median: {wall / (tx * 3 * lo):.2f} / "
-        f"{wall / (tx * 3 * hi):.2f}"
-    )
+    for k in ("peer", "router"):
+        print(
+            f"  wall / (tx x 3 x L_{k:<6})     {wall / (tx * 3 * L[k]):8.2f}  "
+            f"(L = {1e6 * L[k]:.1f} us; target <= 3 against the lower)"
+        )
 
     rt, rt_total = networked(
         "--clock", "realtime", "--speed", str(args.speed), "--duration", str(args.rt_duration)
@@ -183,18 +312,19 @@ def main() -> None:
     )
     print(f"  transmissions {sum(s['transmissions'] for s in rt['sensors'])}")
     delays = rt.get("delays", {})
-    labels = {
-        "send_delay": "ideal trigger instant -> send",
-        "actuation_delay": "sensor send -> input applied",
+    rows = {
+        "send_delay": ("ideal trigger instant -> send", "p99", 5),
+        "actuation_delay": ("sensor send -> input applied", "p50", 4),
     }
-    for kind, label in labels.items():
+    for kind, (label, q, target) in rows.items():
         d = delays.get(kind)
         if d is None:
             print(f"  {label:<32} not reported")
             continue
         print(
-            f"  {label:<32} p50 {1e3 * d['p50']:7.3f} ms   p99 {1e3 * d['p99']:7.3f} ms   "
-            f"max {1e3 * d['max']:7.3f} ms   (n = {d['n']})"
+            f"  {label:<32} p50 {1e3 * d['p50']:7.3f} ms ({d['p50'] / L['peer']:5.2f} L)   "
+            f"p99 {1e3 * d['p99']:7.3f} ms ({d['p99'] / L['peer']:5.2f} L)   "
+            f"max {1e3 * d['max']:7.3f} ms   (n = {d['n']}; target {q} <= {target} L_peer)"
         )
     for name, link in sorted(rt["links"].items()):
         if "transport_mean" in link:

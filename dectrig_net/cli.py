@@ -55,6 +55,15 @@ OnFaultOpt = Annotated[
         "'continue' without it (the controller keeps its last value).",
     ),
 ]
+DirectOpt = Annotated[
+    bool,
+    typer.Option(
+        "--direct",
+        help="Connect straight to the run's other processes (zenoh peer listening on "
+        "127.0.0.1), the router serving only to find them: one hop instead of two. For "
+        "processes on one host; `dectrig run` uses it.",
+    ),
+]
 DEFAULT_LEASE = 10.0  # zenoh's own default; kept here so that --help needs no zenoh import
 
 
@@ -229,8 +238,8 @@ def run(
     lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """Run the testbed: a zenoh router and one OS process per role."""
+    from dectrig_net.faults import RunAborted, install_signal_handlers
     from dectrig_net.launcher import Launch
-    from dectrig_net.node import RunAborted, install_signal_handlers
     from dectrig_net.transport import TransportError, check_endpoint
 
     _check_clock_options(clock, speed)
@@ -300,7 +309,7 @@ def router(
     """A zenoh router (prints the endpoint it listens on, then serves until stopped)."""
     import os
 
-    from dectrig_net.node import install_signal_handlers
+    from dectrig_net.faults import install_signal_handlers
     from dectrig_net.transport import TransportError, check_endpoint, open_router
 
     try:
@@ -322,12 +331,14 @@ def router(
         session.close()
 
 
-def _role(setup: Any, name: str, connect: str, run_id: str, lease: float) -> None:
-    from dectrig_net.node import run_role
+def _role(
+    setup: Any, name: str, connect: str, run_id: str, lease: float, direct: bool
+) -> None:
+    from dectrig_net.rolenode import run_role
 
     _check_connection(connect, run_id)
     _check_fault_options(lease)
-    raise typer.Exit(run_role(setup, name, connect, run_id, lease))
+    raise typer.Exit(run_role(setup, name, connect, run_id, lease, direct))
 
 
 @app.command()
@@ -338,9 +349,10 @@ def plant(
     seed: SeedOpt = None,
     duration: DurationOpt = None,
     lease: LeaseOpt = DEFAULT_LEASE,
+    direct: DirectOpt = False,
 ) -> None:
     """The plant process."""
-    _role(_setup(scenario, seed, duration), "plant", connect, run_id, lease)
+    _role(_setup(scenario, seed, duration), "plant", connect, run_id, lease, direct)
 
 
 @app.command()
@@ -351,9 +363,10 @@ def controller(
     seed: SeedOpt = None,
     duration: DurationOpt = None,
     lease: LeaseOpt = DEFAULT_LEASE,
+    direct: DirectOpt = False,
 ) -> None:
     """The controller process."""
-    _role(_setup(scenario, seed, duration), "controller", connect, run_id, lease)
+    _role(_setup(scenario, seed, duration), "controller", connect, run_id, lease, direct)
 
 
 @app.command()
@@ -365,12 +378,13 @@ def sensor(
     seed: SeedOpt = None,
     duration: DurationOpt = None,
     lease: LeaseOpt = DEFAULT_LEASE,
+    direct: DirectOpt = False,
 ) -> None:
     """One sensor process."""
     setup = _setup(scenario, seed, duration)
     if not 1 <= index <= setup.n:
         raise fail(f"--index: expected 1..{setup.n}, got {index}")
-    _role(setup, f"sensor/{index}", connect, run_id, lease)
+    _role(setup, f"sensor/{index}", connect, run_id, lease, direct)
 
 
 @app.command()
@@ -385,10 +399,11 @@ def supervise(
     as_json: JsonOpt = False,
     on_fault: OnFaultOpt = "stop",
     lease: LeaseOpt = DEFAULT_LEASE,
+    direct: DirectOpt = False,
 ) -> None:
     """Drive a run whose roles were started by hand, and print its summary."""
-    from dectrig_net.node import RunAborted, install_signal_handlers
-    from dectrig_net.node import supervise as sup
+    from dectrig_net.faults import RunAborted, install_signal_handlers
+    from dectrig_net.supervisor import supervise as sup
     from dectrig_net.transport import TransportError
 
     _check_clock_options(clock, speed)
@@ -398,7 +413,8 @@ def supervise(
     install_signal_handlers()
     try:
         summary = sup(
-            setup, connect, run_id, clock=clock, speed=speed, on_fault=on_fault, lease=lease
+            setup, connect, run_id, clock=clock, speed=speed, on_fault=on_fault, lease=lease,
+            direct=direct,
         )
     except RunAborted as exc:
         raise fail(f"run failed: {exc}", 1) from None
@@ -416,13 +432,16 @@ def logger(
     duration: DurationOpt = None,
     record: Annotated[Path | None, typer.Option(help="Recording file (.rrd)")] = None,
     serve: Annotated[bool, typer.Option("--serve", help="Serve live (gRPC, 127.0.0.1)")] = False,
+    direct: DirectOpt = False,
 ) -> None:
     """The Rerun logger process: subscribes to the run's telemetry and records or serves it."""
     from viz.logger import run_logger
 
     _check_connection(connect, run_id)
     setup = _setup(scenario, seed, duration)
-    raise typer.Exit(run_logger(setup, connect, run_id, record=record, serve=serve))
+    raise typer.Exit(
+        run_logger(setup, connect, run_id, record=record, serve=serve, direct=direct)
+    )
 
 
 @app.command()

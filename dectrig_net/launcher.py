@@ -22,9 +22,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dectrig_net.node import DEFAULT_LEASE, RunAborted, supervise
+from dectrig_net.auth import new_run_key
+from dectrig_net.faults import DEFAULT_LEASE, RunAborted
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.scenario import to_toml
+from dectrig_net.supervisor import supervise
 from dectrig_net.transport import RUN_KEY_ENV
 
 ROUTER_START_TIMEOUT = 10.0
@@ -174,7 +176,7 @@ class Launch:
     lease: float = DEFAULT_LEASE  # seconds until a silent (hung) process counts as lost
     # Shared only with our children (environment, not argv: /proc/<pid>/cmdline is
     # world-readable), so that nobody else can speak for the run.
-    run_key: str = field(default_factory=lambda: secrets.token_hex(16))
+    run_key: bytes = field(default_factory=new_run_key)
 
     def _diagnose(self, first: str) -> dict[str, str]:
         states = self.group.diagnose(first)
@@ -191,12 +193,13 @@ class Launch:
 
     def run(self) -> dict[str, Any]:
         names = role_names(self.setup.n)
-        self.group.env = {**os.environ, RUN_KEY_ENV: self.run_key}
+        self.group.env = {**os.environ, RUN_KEY_ENV: self.run_key.hex()}
         with tempfile.TemporaryDirectory(prefix="dectrig-") as tmp:
             scenario_file = Path(tmp) / "scenario.toml"
             # Every process reads the same fully resolved scenario (CLI overrides included).
             scenario_file.write_text(to_toml(self.setup.scenario))
-            common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed)]
+            common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed),
+                      "--direct"]
             try:
                 endpoint = start_router(self.group, self.listen, self.lease)
                 if self.logger_args is not None:
@@ -226,6 +229,7 @@ class Launch:
                     lease=self.lease,
                     diagnose=self._diagnose,
                     key=self.run_key,
+                    direct=True,
                 )
                 return self.summary
             finally:

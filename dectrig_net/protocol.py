@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from dectrig_net.links import Link
+from dectrig_net.segments import Segment
 
 SCHEMA_VERSION = 1
 NETWORK_KINDS = ("segment", "tx", "u", "params")
@@ -131,7 +132,7 @@ def validate_body(env: Envelope) -> None:
         if not finite(b.get("V_s")):
             raise ValueError("bad parameters")
     elif env.kind == "segment":
-        if not isinstance(b.get("coeffs"), str):
+        if not isinstance(b.get("segment"), Segment):
             raise ValueError("bad segment")
 
 
@@ -224,12 +225,50 @@ class RoleRunner:
         return sent, obs
 
 
+# Roles that may pass a grant on with their messages (see ``passed_on``). Not the sensors:
+# a sensor may be lost and the run go on without it, and what it passed on would then
+# depend on when the loss was noticed.
+FORWARDERS = frozenset({"controller", "plant"})
+
+
 @dataclass(frozen=True)
 class Grant:
     step: int
     t: float
     active: tuple[str, ...]
     expected: dict[str, int]  # active role -> messages it must hold before stepping
+    # Only for a role alone in its superstep: every role's expected count before this
+    # step, so that the role can pass the next superstep on itself (``passed_on``).
+    forward: dict[str, int] | None = None
+
+
+def passed_on(grant: Grant, done: Done) -> dict[str, Grant]:
+    """The grants of superstep ``grant.step + 1`` that a role alone in superstep
+    ``grant.step`` can issue itself, riding on the messages it just sent.
+
+    Rules: a message delivered at the granted time t makes its receiver active in the
+    next superstep, which is at t again (nothing is due earlier); since the sender was
+    alone, its messages are all that the receivers got in this superstep, so it knows
+    their expected counts; and if it is not due at t again itself and passes on to one
+    role only, that role is alone in the next superstep and may pass on in turn. The
+    coordinator computes the same from the sender's Done and grants only the others, so
+    the supersteps are exactly those of ``Coordinator.plan``, one hop sooner each.
+    """
+    if grant.forward is None or done.halt is not None:
+        return {}
+    now = sorted(d for d, (_count, first) in done.sent.items() if first <= grant.t)
+    if not now:
+        return {}
+    after = {r: c + done.sent.get(r, (0, math.inf))[0] for r, c in grant.forward.items()}
+    alone = (
+        len(now) == 1
+        and now[0] in FORWARDERS
+        and min(done.next_time, done.pending_min) > grant.t
+    )
+    return {
+        d: Grant(grant.step + 1, grant.t, (d,), {d: after[d]}, after if alone else None)
+        for d in now
+    }
 
 
 @dataclass
@@ -243,6 +282,7 @@ class Coordinator:
     halt: str | None = None
     halt_time: float | None = None
     rounds: int = 0  # supersteps granted
+    dropped: bool = False  # a role was dropped (see ``drop``)
     _next: dict[str, float] = field(default_factory=dict)
     _pending: dict[str, float] = field(default_factory=dict)
     _expected: dict[str, int] = field(default_factory=dict)
@@ -274,7 +314,10 @@ class Coordinator:
         active = tuple(n for n in self.names if due[n] <= t)
         self._waiting = set(active)
         self._incoming = {}
-        return Grant(self.step_no, t, active, {n: self._expected[n] for n in active})
+        forward = None
+        if len(active) == 1 and active[0] in FORWARDERS and not self.dropped:
+            forward = {n: self._expected[n] for n in self.names}
+        return Grant(self.step_no, t, active, {n: self._expected[n] for n in active}, forward)
 
     def done(self, d: Done) -> None:
         if d.name not in self._waiting or d.step != self.step_no:
@@ -295,6 +338,7 @@ class Coordinator:
         is voided by the receivers (the supervisor tells them where to cut)."""
         self.names = [n for n in self.names if n != name]
         self._waiting.discard(name)
+        self.dropped = True  # from now on every grant comes from the coordinator
 
     @property
     def complete(self) -> bool:

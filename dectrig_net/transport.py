@@ -1,10 +1,13 @@
 """Zenoh plumbing: configs, the router, and a small bus for role processes.
 
-Facts this relies on (measured, see the project notes): multicast scouting
-must be off and endpoints explicit; roles connected to a router are clients;
-a ``namespace`` isolates runs completely; a callback subscriber runs on a
-zenoh thread, so callbacks only enqueue and the main thread does the work;
-sessions must be closed explicitly or the process never exits.
+Facts this relies on (measured on these machines, see docs/design.md):
+multicast scouting must be off and endpoints explicit; sessions that reach
+only a router are clients, while peers that also listen (on 127.0.0.1) learn
+of each other through the router's gossip and connect directly, one hop
+instead of two; a ``namespace`` separates runs (but is no access control:
+every payload is sealed, see ``auth``); a callback runs on a zenoh thread and
+may do the work itself; sessions must be closed explicitly or the process
+never exits.
 """
 
 from __future__ import annotations
@@ -15,11 +18,15 @@ import os
 import queue
 import re
 import sys
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
+
+from dectrig_net.auth import Sealer, Verifier, key_from_env
 
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -35,8 +42,11 @@ RUN_KEY_ENV = "DECTRIG_RUN_KEY"
 MAX_PAYLOAD = 1 << 20
 
 
-def run_key() -> str:
-    return os.environ.get(RUN_KEY_ENV, "")
+def run_key() -> bytes:
+    """The run key the launcher put in our environment; unset (roles started by hand
+    without it) means the empty key, which authenticates nothing against a listener."""
+    value = os.environ.get(RUN_KEY_ENV, "")
+    return key_from_env(value) if value else b""
 
 
 class TransportError(RuntimeError):
@@ -68,7 +78,9 @@ def make_config(
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("scouting/gossip/enabled", json.dumps(mode == "router"))
+    # Gossip is how peers learn of each other through the router (and connect directly);
+    # a client needs none.
+    cfg.insert_json5("scouting/gossip/enabled", json.dumps(mode != "client"))
     cfg.insert_json5("listen/endpoints", json.dumps(listen or []))
     cfg.insert_json5("connect/endpoints", json.dumps(connect or []))
     if namespace:
@@ -114,21 +126,51 @@ def namespace_for(run_id: str) -> str:
 
 @dataclass(frozen=True)
 class Inbound:
+    """An authentic message of the run: ``key`` is the channel inside the run's namespace,
+    ``sender`` the name it was sealed by, ``body`` the decoded JSON. Presence changes come
+    as ``key='@alive'``, ``sender=''`` and ``body='PUT <key>'`` or ``'DELETE <key>'``."""
+
     key: str
-    payload: bytes
+    sender: str
+    body: Any
     arrival: float  # time.time() when the callback ran
 
 
-class Bus:
-    """A role's zenoh session in its run's namespace; inbound samples go to one queue."""
+Handler = Callable[[Inbound], None]
 
-    def __init__(self, connect: str, run_id: str, lease_ms: int | None = None) -> None:
+
+class Bus:
+    """A process's zenoh session in its run's namespace, sealing what it sends and admitting
+    only authentic, fresh, decodable messages (the rest is counted in ``refused``).
+
+    Inbound messages either go to one queue (``get``) or, for the latency-critical path, to
+    a handler that runs on zenoh's callback thread: handing a message to the main thread
+    costs about as much as zenoh's own one-way latency (see docs/design.md).
+
+    ``direct``: a peer that listens on 127.0.0.1 and connects straight to the other peers
+    it learns of through the router, so that messages take one hop instead of two.
+    """
+
+    def __init__(
+        self,
+        connect: str,
+        run_id: str,
+        *,
+        name: str,
+        key: bytes,
+        lease_ms: int | None = None,
+        direct: bool = False,
+    ) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.run_id = check_run_id(run_id)
+        self.name = name
         try:
             self.session = zenoh.open(
                 make_config(
-                    "client", connect=[connect], namespace=namespace_for(run_id),
+                    "peer" if direct else "client",
+                    connect=[connect],
+                    listen=[LOOPBACK_LISTEN] if direct else None,
+                    namespace=namespace_for(run_id),
                     lease_ms=lease_ms,
                 )
             )
@@ -138,26 +180,61 @@ class Bus:
                 f"cannot connect to the router at {connect} ({reason}); is it running, "
                 "and is this its endpoint?"
             ) from None
+        self.sealer = Sealer(key, run_id, name)
+        self.verifier = Verifier(key, run_id)
+        self.undecodable = 0  # authentic but not JSON (cannot happen between honest peers)
+        self.oversized = 0
         self.queue: queue.SimpleQueue[Inbound] = queue.SimpleQueue()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[Any] = []
-        self.published = 0
+        # zenoh may run callbacks of different subscribers on different threads: the
+        # verifier's replay windows are shared state
+        self._lock = threading.Lock()
+        self._send_lock = threading.Lock()  # seal and put in one order per channel
 
-    def subscribe(self, key: str) -> None:
-        q = self.queue
+    @property
+    def refused(self) -> int:
+        """Messages on this process's keys that were not of this run, or broken."""
+        return self.verifier.refused + self.undecodable + self.oversized
+
+    def _admit(self, sample: zenoh.Sample, limit: int | None) -> Inbound | None:
+        channel = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            if limit is not None and len(payload) > limit + 512:
+                self.oversized += 1
+                return None
+            opened = self.verifier.open(channel, payload)
+            if opened is None:
+                return None
+            try:
+                body = decode(opened[2])
+            except ValueError:
+                self.undecodable += 1
+                return None
+        return Inbound(channel, opened[0], body, time.time())
+
+    def subscribe(self, key: str, handler: Handler | None = None,
+                  limit: int | None = MAX_PAYLOAD) -> None:
+        """Messages on ``key`` go to ``handler`` (on zenoh's thread) or else to the queue.
+        ``limit``: payloads above it are refused before any work (None: reports, which grow
+        with the run)."""
+        deliver = handler if handler is not None else self.queue.put
 
         def on_sample(sample: zenoh.Sample) -> None:
-            q.put(Inbound(str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+            msg = self._admit(sample, limit)
+            if msg is not None:
+                deliver(msg)
 
         self._keep.append(self.session.declare_subscriber(key, on_sample))
 
-    def watch_liveliness(self, key: str, tag: str = "@alive") -> None:
-        """Presence changes as Inbound(key='@alive', payload=b'PUT <key>' or b'DELETE <key>')."""
-        q = self.queue
+    def watch_liveliness(self, key: str, handler: Handler | None = None) -> None:
+        """Presence changes as Inbound('@alive', '', 'PUT <key>' or 'DELETE <key>')."""
+        deliver = handler if handler is not None else self.queue.put
 
         def on_sample(sample: zenoh.Sample) -> None:
             kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
-            q.put(Inbound(tag, f"{kind} {sample.key_expr}".encode(), time.time()))
+            deliver(Inbound("@alive", "", f"{kind} {sample.key_expr}", time.time()))
 
         self._keep.append(
             self.session.liveliness().declare_subscriber(key, on_sample, history=True)
@@ -184,8 +261,10 @@ class Bus:
         return bool(self.declare(key).matching_status.matching)
 
     def publish(self, key: str, obj: Any) -> None:
-        self.declare(key).put(encode(obj))
-        self.published += 1
+        pub = self.declare(key)
+        with self._send_lock:
+            payload = self.sealer.seal(key, encode(obj))
+            pub.put(payload)
 
     def get(self, timeout: float) -> Inbound | None:
         try:

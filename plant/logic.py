@@ -191,7 +191,7 @@ class PlantLogic:
         out = []
         for i in range(self.n):
             seg = self.seg if self.full else self.seg.component(i)
-            out.append(Out("segment", f"sensor/{i + 1}", seg.to_wire()))
+            out.append(Out("segment", f"sensor/{i + 1}", {"segment": seg}))
         return out
 
 

@@ -137,8 +137,10 @@ def wait_for_children(pid: int, count: int, timeout: float = 30.0) -> dict[int, 
     kids: dict[int, list[str]] = {}
     own = _cmdline(pid)
     while time.monotonic() < deadline:
-        # A child between fork and exec still shows the launcher's own command line.
-        kids = {p: c for p, c in children_of(pid).items() if "dectrig_net" in c and c != own}
+        # A child between fork and exec still shows the launcher's own command line (and
+        # ``own`` itself may have been read before the launcher's own exec).
+        kids = {p: c for p, c in children_of(pid).items()
+                if "dectrig_net" in c and c != own and role_of(c) != "run"}
         if len(kids) >= count:
             return kids
         time.sleep(0.05)

@@ -781,7 +781,7 @@ def _run_cli(text: str | bytes) -> tuple[Any, list[Any]]:
         path = Path(folder) / "fuzz.toml"
         path.write_bytes(text.encode() if isinstance(text, str) else text)
         with mock.patch("subprocess.Popen", trap), \
-                mock.patch("dectrig_net.node.install_signal_handlers", lambda: None):
+                mock.patch("dectrig_net.faults.install_signal_handlers", lambda: None):
             result = CliRunner().invoke(app, ["run", str(path), "--no-viz", "--json",
                                               "--duration", "1"])
     return result, calls

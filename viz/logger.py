@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dectrig_net.console import say
-from dectrig_net.node import install_signal_handlers
+from dectrig_net.faults import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
-from dectrig_net.transport import Bus, Inbound, TransportError, decode, run_key
+from dectrig_net.transport import Bus, Inbound, TransportError, run_key
 
 if TYPE_CHECKING:
     from viz.recorder import Recorder
@@ -61,11 +61,11 @@ class LoggerNode:
         self.started = False
         self.finalised = False
         self.malformed = 0
-        # The run's key (from the launcher's environment): control messages and reports
-        # carry it, so a foreign publisher in the namespace cannot end or fake the run.
-        self.key = run_key()
-        for key in ("ctl/*", "telemetry/**", "report/**"):
-            bus.subscribe(key)
+        # The bus admits only messages sealed with the run's key, so a foreign publisher
+        # in the namespace can neither end nor fake the run.
+        bus.subscribe("ctl/*")
+        bus.subscribe("telemetry/**")
+        bus.subscribe("report/**", limit=None)  # a long run's report is big
         for key in ("ctl/ready", "report/logger"):
             bus.declare(key)
         bus.watch_liveliness("alive/supervisor")
@@ -145,27 +145,29 @@ class LoggerNode:
         """Process one message; a string ends the recording early (the reason)."""
         key = msg.key
         if key == "@alive":
-            if msg.payload.startswith(b"DELETE"):
+            if str(msg.body).startswith("DELETE"):
                 return "the supervisor is gone (launcher stopped or router lost)"
             return None
-        try:
-            o = decode(msg.payload)
-        except ValueError:
+        o = msg.body
+        if key == "ctl/ready":
+            return None  # the roles (and we) answering the supervisor
+        # Each process speaks for itself; control comes from the supervisor alone.
+        if key.startswith(("telemetry/", "report/")):
+            speaker = key.split("/", 1)[1]
+        elif key == "ctl/halt":
+            speaker = str(o.get("role")) if isinstance(o, dict) else ""
+        else:
+            speaker = "supervisor"
+        if not isinstance(o, dict) or msg.sender != speaker:
             self.malformed += 1
             return None
-        if not isinstance(o, dict):
-            self.malformed += 1
-            return None
-        if o.get("k", "") != self.key:  # not of this run: telemetry included
-            self.malformed += 1
-            return None
-        if "/telemetry/" in f"/{key}":
+        if key.startswith("telemetry/"):
             for body in o.get("obs", []):
                 try:
                     self.recorder.add(body)
                 except (KeyError, TypeError, ValueError, IndexError):
                     self.malformed += 1  # counted as received: it was sent
-        elif "report/" in key:
+        elif key.startswith("report/"):
             role = key.split("report/", 1)[1]
             if role in self.names:
                 self.reports[role] = o
@@ -173,7 +175,7 @@ class LoggerNode:
             if self.bus.matched("ctl/ready"):
                 self.bus.publish(
                     "ctl/ready",
-                    {"role": "logger", "k": self.key, "scenario": self.setup.fingerprint},
+                    {"role": "logger", "scenario": self.setup.fingerprint},
                 )
         elif key.endswith("ctl/start"):
             self.started = True
@@ -219,7 +221,7 @@ class LoggerNode:
                 "malformed_telemetry": self.malformed,
                 # Times are in the transmission rows already; keep the rest for inspect.
                 "reports": {
-                    k: {f: v for f, v in r.items() if f not in ("times", "k")}
+                    k: {f: v for f, v in r.items() if f != "times"}
                     for k, r in self.reports.items()
                 },
             }
@@ -234,7 +236,6 @@ class LoggerNode:
                 "observations": self.recorder.observations,
                 "expected": self.expected(),
                 "complete": problem is None,
-                "k": self.key,
             }
             if problem is not None:
                 report["problem"] = problem
@@ -256,6 +257,7 @@ def run_logger(
     record: Path | None = None,
     serve: bool = False,
     port: int | None = None,
+    direct: bool = False,
 ) -> int:
     """Entry point of ``dectrig logger``: the exit code."""
     install_signal_handlers()
@@ -263,7 +265,7 @@ def run_logger(
         say("dectrig logger: needs --record PATH or --serve")
         return 2
     try:
-        bus = Bus(connect, run_id)
+        bus = Bus(connect, run_id, name="logger", key=run_key(), direct=direct)
     except TransportError as exc:
         say(f"dectrig logger: {exc}")
         return 1

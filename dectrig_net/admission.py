@@ -1,0 +1,128 @@
+"""What a role process accepts from the network: the admission rules, without I/O.
+
+The transport has already checked that a message is authentic and fresh (``auth``): it
+knows who sealed it and on which key. On top of that a role admits
+
+* a network message (envelope) only if it is addressed to this role, its claimed source
+  is the process that sealed it, the route is in the topology (``ROUTES``), a sensor
+  speaks only for its own index, its times are ordered (sent <= deliver), and its body
+  is usable (``protocol.validate_body``);
+* a grant only from the supervisor on ``clock/grant/<role>``, or from a forwarder
+  (``protocol.FORWARDERS``) riding on a message it sent at the granted time; steps
+  and times only move forward (a repeated step is the same grant passed on twice);
+* control messages only from the supervisor.
+
+A sensor dropped after a crash is cut off: of its messages, only those the coordinator
+acknowledged count (``cut``); the rest are void, whenever they arrive.
+Everything refused is counted in ``refused`` and otherwise ignored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from dectrig_net.protocol import FORWARDERS, Envelope, Grant, finite, validate_body
+from dectrig_net.wire import envelope_from_wire, grant_from_wire
+
+SUPERVISOR = "supervisor"
+
+# (sender class, receiver class, kind): who may send what to whom.
+ROUTES = frozenset(
+    {
+        ("sensor", "controller", "tx"),
+        ("controller", "plant", "u"),
+        ("controller", "sensor", "params"),
+        ("plant", "sensor", "segment"),
+    }
+)
+
+
+def role_class(name: str) -> str:
+    return "sensor" if name.startswith("sensor/") else name
+
+
+def sensor_index(name: str) -> int:
+    return int(name.split("/", 1)[1])
+
+
+@dataclass
+class Admission:
+    name: str
+    refused: int = 0
+    last_step: int = 0  # the highest superstep granted to this role
+    last_t: float = float("-inf")
+    cuts: dict[str, int] = field(default_factory=dict)  # src -> messages of it that count
+
+    def envelope(self, sender: str, o: Any) -> tuple[Envelope, int, Grant | None] | None:
+        """(envelope, superstep sent in, grant it carries) or None (refused)."""
+        try:
+            env, step, g = envelope_from_wire(o)
+            if env.dst != self.name or env.src != sender:
+                raise ValueError("misaddressed")
+            if (role_class(env.src), role_class(env.dst), env.kind) not in ROUTES:
+                raise ValueError("not a route of the topology")
+            if not (0.0 <= env.sent <= env.deliver):
+                raise ValueError("bad times")
+            if env.kind == "tx" and env.body.get("index") != sensor_index(env.src):
+                raise ValueError("a sensor speaks only for itself")
+            validate_body(env)
+            grant = None
+            if g is not None:
+                if sender not in FORWARDERS or env.deliver != env.sent:
+                    raise ValueError("a grant from a role that cannot pass one on")
+                grant, drop = grant_from_wire(g, self.name)
+                if drop or grant.t != env.sent:
+                    raise ValueError("a passed-on grant for another time")
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError):
+            self.refused += 1
+            return None
+        return env, step, grant
+
+    def void(self, env: Envelope) -> bool:
+        """Sent by a dropped role after its last acknowledged step: it does not count."""
+        return env.seq >= self.cuts.get(env.src, 1 << 62)
+
+    def supervisor_grant(self, sender: str, o: Any) -> tuple[Grant, dict[str, int]] | None:
+        if sender != SUPERVISOR or not isinstance(o, dict):
+            self.refused += 1
+            return None
+        try:
+            return grant_from_wire(o, self.name)
+        except (ValueError, TypeError):
+            self.refused += 1
+            return None
+
+    def fresh_grant(self, g: Grant) -> bool | None:
+        """True: a new superstep; None: one already granted (passed on again); False:
+        time or step going backwards (refused and counted)."""
+        if g.step == self.last_step and g.t == self.last_t:
+            return None
+        if g.step <= self.last_step or g.t < self.last_t:
+            self.refused += 1
+            return False
+        self.last_step, self.last_t = g.step, g.t
+        return True
+
+    def cut(self, src: str, limit: int) -> bool:
+        """Start voiding ``src`` beyond ``limit`` messages; False if it already was."""
+        if src in self.cuts:
+            return False
+        self.cuts[src] = limit
+        return True
+
+    def control(self, sender: str, o: Any) -> dict[str, Any] | None:
+        if sender != SUPERVISOR or not isinstance(o, dict):
+            self.refused += 1
+            return None
+        return o
+
+    def start(self, o: dict[str, Any]) -> dict[str, Any] | None:
+        """A start message: virtual, or real time with a finite wall clock and speed."""
+        if o.get("clock") == "virtual":
+            return o
+        if o.get("clock") == "realtime" and finite(o.get("wall0")) and finite(o.get("speed")):
+            if o["speed"] > 0:
+                return o
+        self.refused += 1
+        return None

@@ -1,0 +1,387 @@
+"""A role process: one :class:`RoleRunner` on a :class:`Bus`.
+
+* virtual clock: the role steps when it holds a grant and every message sent to it in
+  earlier supersteps (the grant says how many); a message sent in the same superstep
+  waits for the next, so arrival order never matters. The work happens on zenoh's
+  callback thread as messages arrive: a hand-off to the main thread would cost as much
+  as the network hop itself.
+* real-time clock: the main thread steps when the scaled wall clock reaches the role's
+  next event; a message takes effect when it really arrives plus its emulated latency,
+  and one that is due at once (an input at the plant, a transmission at the
+  controller) is acted on in the callback that brought it.
+
+Everything a role accepts passes ``admission.Admission`` first; keys and message forms
+are in ``wire``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+from dectrig_net.admission import SUPERVISOR, Admission
+from dectrig_net.console import say
+from dectrig_net.engine import runner_report
+from dectrig_net.faults import (
+    DEFAULT_LEASE,
+    START_TIMEOUT,
+    RunAborted,
+    install_signal_handlers,
+    step_timeout,
+)
+from dectrig_net.protocol import Envelope, Grant, Out, passed_on
+from dectrig_net.roles import (
+    C2P_LINK,
+    Setup,
+    c2s_link,
+    make_runner,
+    s2c_link,
+    sensor_name,
+)
+from dectrig_net.stats import DelayHistogram
+from dectrig_net.transport import Bus, Inbound, TransportError, run_key
+from dectrig_net.wire import DONE_KEY, done_to_wire, envelope_to_wire, grant_key, net_key
+
+
+def destinations(setup: Setup, name: str) -> list[str]:
+    sensors = [sensor_name(i) for i in range(1, setup.n + 1)]
+    return {"plant": sensors, "controller": ["plant", *sensors]}.get(name, ["controller"])
+
+
+def link_in(name: str, env: Envelope) -> str | None:
+    """The emulated link a message to ``name`` came over (sensing has none)."""
+    if env.kind == "tx":
+        return s2c_link(int(env.src.split("/")[-1]))
+    if env.kind == "u":
+        return C2P_LINK
+    if env.kind == "params":
+        return c2s_link(int(name.split("/")[-1]))
+    return None
+
+
+class RoleNode:
+    def __init__(self, setup: Setup, name: str, bus: Bus, lease: float = DEFAULT_LEASE) -> None:
+        self.setup = setup
+        self.name = name
+        self.bus = bus
+        self.lease = lease
+        self.runner = make_runner(setup, name)
+        self.admission = Admission(name)
+        self.lock = threading.Condition()
+        self.obs_sent = 0
+        # link -> its measured wall latencies (real time), in bounded memory
+        self.transport: dict[str, DelayHistogram] = {}
+        # Real time only, in wall seconds: ideal trigger instant -> the send really done
+        # (sensors), and a sensor's send -> the input applied (plant).
+        self.delays: dict[str, DelayHistogram] = {}
+        self.start: dict[str, Any] | None = None
+        self.failure: str | None = None
+        self.t_end: float | None = None  # the supervisor's finish
+        self.done = threading.Event()  # finished or failed
+        self.activity = time.monotonic()
+        # virtual time: messages not yet handed to the runner, with the superstep they
+        # were sent in; and grants not yet acted on, by step
+        self.held: list[tuple[Envelope, int]] = []
+        self.pending: dict[int, Grant] = {}
+        self.out_keys = [net_key(d) for d in destinations(setup, name)]
+        self.control_keys = [DONE_KEY, f"report/{name}"]
+        # Publishers exist before the token so that the supervisor's readiness
+        # check can see them matched: zenoh drops a put that has no known subscriber.
+        for key in [*self.out_keys, *self.control_keys, f"telemetry/{name}", "ctl/ready",
+                    "ctl/halt", f"status/{name}"]:
+            bus.declare(key)
+        bus.subscribe(net_key(name), self._on_net)
+        bus.subscribe(grant_key(name), self._on_grant)
+        bus.subscribe("ctl/*", self._on_control)
+        # The supervisor's token going away (killed launcher, lost router) ends the role.
+        bus.watch_liveliness(f"alive/{SUPERVISOR}", self._on_presence)
+        bus.token(f"alive/{name}")
+
+    @property
+    def refused(self) -> int:
+        return self.bus.refused + self.admission.refused + self.runner.rejected
+
+    # -- callbacks (zenoh's threads) -------------------------------------------
+    def _on_net(self, msg: Inbound) -> None:
+        with self.lock:
+            self.activity = time.monotonic()
+            got = self.admission.envelope(msg.sender, msg.body)
+            if got is None or self.admission.void(got[0]):
+                return
+            env, step, grant = got
+            if self.start is None or self.start["clock"] == "virtual":
+                self.held.append((env, step))
+                if grant is not None:
+                    self._take_grant(grant)
+                self._pump()
+            else:
+                self._arrive_realtime(env, msg.arrival)
+
+    def _on_grant(self, msg: Inbound) -> None:
+        with self.lock:
+            self.activity = time.monotonic()
+            got = self.admission.supervisor_grant(msg.sender, msg.body)
+            if got is None:
+                return
+            grant, drop = got
+            for src, limit in drop.items():
+                self._cut(src, limit)
+            self._take_grant(grant)
+            self._pump()
+
+    def _take_grant(self, grant: Grant) -> None:
+        if self.admission.fresh_grant(grant):
+            self.pending[grant.step] = grant
+
+    def _cut(self, src: str, limit: int) -> None:
+        if not self.admission.cut(src, limit):
+            return
+        void = [e for e in self.runner.inbox if e.src == src and e.seq >= limit]
+        if void:
+            self.runner.inbox = [e for e in self.runner.inbox if e not in void]
+            self.runner.received -= len(void)
+        self.held = [(e, s) for e, s in self.held if not self.admission.void(e)]
+
+    def _on_control(self, msg: Inbound) -> None:
+        kind = msg.key.rsplit("/", 1)[-1]
+        if kind in ("ready", "halt"):
+            return  # the other roles answering the supervisor
+        with self.lock:
+            self.activity = time.monotonic()
+            o = self.admission.control(msg.sender, msg.body)
+            if o is None:
+                return
+            if kind == "prepare":
+                if self._ready(bool(o.get("logger"))):
+                    self.bus.publish(
+                        "ctl/ready", {"role": self.name, "scenario": self.setup.fingerprint}
+                    )
+            elif kind == "start" and self.start is None:
+                start = self.admission.start(o)
+                if start is not None:
+                    self.start = start
+                    self.lock.notify_all()
+                    if start["clock"] == "virtual":
+                        self._pump()
+            elif kind == "finish" and self.start is not None:
+                t_end = o.get("t_end")
+                if isinstance(t_end, (int, float)) and math.isfinite(t_end):
+                    self.t_end = float(t_end)
+                    self.lock.notify_all()
+                    if self.start["clock"] == "virtual":
+                        self._finish(self.t_end)
+            elif kind == "abort":
+                reason = o.get("reason")
+                why = f": {reason}" if isinstance(reason, str) and reason else ""
+                when = "" if self.start is not None else " before start"
+                self._fail(f"aborted by the supervisor{when}{why}"[:500])
+
+    def _on_presence(self, msg: Inbound) -> None:
+        if str(msg.body).startswith("DELETE"):
+            with self.lock:
+                if self.t_end is None:  # after the finish, leaving is the normal end
+                    self._fail("the supervisor is gone (launcher stopped or router lost)")
+
+    def _fail(self, reason: str) -> None:
+        if self.failure is None and not self.done.is_set():
+            self.failure = reason
+        self.done.set()
+        self.lock.notify_all()
+
+    def _ready(self, with_logger: bool) -> bool:
+        keys = [*self.out_keys, *self.control_keys, "ctl/ready"]
+        if with_logger:
+            keys.append(f"telemetry/{self.name}")
+        return all(self.bus.matched(k) for k in keys)
+
+    # -- virtual time ------------------------------------------------------------
+    def _pump(self) -> None:
+        """Step while the earliest pending grant can be served (holding the lock)."""
+        if self.start is None or self.done.is_set():
+            return
+        while self.pending:
+            step = min(self.pending)
+            grant = self.pending[step]
+            keep = []
+            for env, sent_in in self.held:
+                if sent_in < step:
+                    self.runner.receive(env)
+                else:
+                    keep.append((env, sent_in))
+            self.held = keep
+            want = grant.expected[self.name]
+            if self.runner.received < want:
+                return
+            if self.runner.received > want:
+                self._fail(
+                    f"{self.name}: holds {self.runner.received} messages for superstep "
+                    f"{step}, the coordinator counted {want}"
+                )
+                return
+            del self.pending[step]
+            sent, obs, done = self.runner.step(grant.t, step)
+            onward = passed_on(grant, done)
+            for env in sent:
+                g = onward.get(env.dst) if env.deliver <= grant.t else None
+                self.bus.publish(net_key(env.dst), envelope_to_wire(env, step, g))
+            self._telemetry(obs)
+            self.bus.publish(DONE_KEY, done_to_wire(done))
+
+    def _telemetry(self, obs: list[Out]) -> None:
+        if obs:
+            self.obs_sent += len(obs)
+            self.bus.publish(f"telemetry/{self.name}", {"obs": [o.body for o in obs]})
+
+    def _finish(self, t_end: float) -> None:
+        if self.done.is_set():
+            return
+        self._telemetry(self.runner.role.finish(t_end))
+        rep = runner_report(self.runner)
+        rep["malformed"] = self.refused
+        rep["obs_sent"] = self.obs_sent
+        if self.transport:
+            rep["transport"] = {k: [h.mean, h.high] for k, h in self.transport.items()}
+        if self.delays:
+            rep["delays"] = {k: h.to_wire() for k, h in self.delays.items()}
+        self.bus.publish(f"report/{self.name}", rep)
+        self.done.set()
+        self.lock.notify_all()
+
+    # -- real time ---------------------------------------------------------------
+    def _now(self) -> float:
+        assert self.start is not None
+        return (time.time() - self.start["wall0"]) * self.start["speed"]
+
+    def _arrive_realtime(self, env: Envelope, arrival: float) -> None:
+        assert self.start is not None
+        wall0, speed = self.start["wall0"], self.start["speed"]
+        at = (arrival - wall0) * speed
+        link = link_in(self.name, env)
+        if link:
+            self.transport.setdefault(link, DelayHistogram()).add((at - env.sent) / speed)
+        self.runner.receive(
+            Envelope(env.kind, env.src, env.dst, env.seq, env.sent,
+                     at + (env.deliver - env.sent), env.body)
+        )
+        if self.runner.pending_min() <= self._now():
+            self._step_realtime()  # due now: act here, not after a thread hand-off
+        else:
+            self.lock.notify_all()
+
+    def _step_realtime(self) -> None:
+        now = self._now()
+        if now >= self.setup.duration or self.done.is_set():
+            return
+        ideal = self.runner.role.next_time()
+        applied = [e for e in self.runner.inbox if e.kind == "u" and e.deliver <= now]
+        sent, obs, done = self.runner.step(now)
+        for env in sent:
+            self.bus.publish(net_key(env.dst), envelope_to_wire(env))
+        self._note_delays(ideal, now, sent, applied)
+        self._telemetry(obs)
+        if done.halt:
+            self.bus.publish("ctl/halt", {"role": self.name, "reason": done.halt, "t": now})
+
+    def _note_delays(
+        self, ideal: float, now: float, sent: list[Envelope], applied: list[Envelope]
+    ) -> None:
+        """Real-time instrumentation: how late the network sends and the actuation are."""
+        speed = self.start["speed"] if self.start else 1.0
+        done = self._now()  # plant time once the publications are out
+        if ideal <= now and any(e.kind == "tx" for e in sent):
+            self.delays.setdefault("send_delay", DelayHistogram()).add((done - ideal) / speed)
+        for e in applied:
+            t_tx = e.body.get("t_tx")
+            if isinstance(t_tx, (int, float)) and math.isfinite(t_tx):
+                self.delays.setdefault("actuation_delay", DelayHistogram()).add(
+                    (done - t_tx) / speed
+                )
+
+    def _serve_realtime(self) -> None:
+        assert self.start is not None
+        speed, duration = self.start["speed"], self.setup.duration
+        last_status = 0.0
+        with self.lock:
+            while not self.done.is_set():
+                now = self._now()
+                if self.t_end is not None or now >= duration:
+                    self._finish(min(self.t_end if self.t_end is not None else duration,
+                                     max(now, 0.0), duration))
+                    break
+                due = min(self.runner.role.next_time(), self.runner.pending_min())
+                if due <= now:
+                    self._step_realtime()
+                    continue
+                if time.monotonic() - last_status > 0.25:
+                    last_status = time.monotonic()
+                    self.bus.publish(
+                        f"status/{self.name}",
+                        {"t": now,
+                         "tx": int(getattr(self.runner.role, "transmission_count", 0))},
+                    )
+                self.lock.wait(max(0.0, min((min(due, duration) - now) / speed, 0.05)))
+        self._linger()
+
+    def _linger(self, timeout: float = 10.0) -> None:
+        """Stay connected until the supervisor ends the run, so that leaving is not
+        mistaken for a crash (real time: each role reaches the end on its own)."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while self.t_end is None and self.failure is None and time.monotonic() < deadline:
+                self.lock.wait(0.1)
+
+    # -- main thread ---------------------------------------------------------------
+    def serve(self) -> None:
+        deadline = time.monotonic() + START_TIMEOUT
+        with self.lock:
+            while self.start is None and not self.done.is_set():
+                if time.monotonic() > deadline:
+                    raise RunAborted(
+                        f"{self.name}: no start from the supervisor within {START_TIMEOUT:.0f} s"
+                    )
+                self.lock.wait(0.1)
+            if self.failure is None and self.start is not None:
+                if self.start["clock"] == "realtime":  # what came before the start
+                    held, self.held = self.held, []
+                    for env, _step in held:
+                        self._arrive_realtime(env, time.time())
+        if self.failure is None and self.start is not None:
+            if self.start["clock"] == "realtime":
+                self._serve_realtime()
+            else:
+                wait = step_timeout(self.lease)
+                while not self.done.wait(0.5):
+                    if time.monotonic() - self.activity > wait:
+                        self._fail(f"{self.name}: no message from the supervisor for "
+                                   f"{wait:.0f} s")
+        if self.failure is not None:
+            raise RunAborted(self.failure)
+
+
+def run_role(
+    setup: Setup,
+    name: str,
+    connect: str,
+    run_id: str,
+    lease: float = DEFAULT_LEASE,
+    direct: bool = False,
+) -> int:
+    """Entry point of ``dectrig plant|controller|sensor``."""
+    install_signal_handlers()
+    try:
+        bus = Bus(connect, run_id, name=name, key=run_key(),
+                  lease_ms=round(1000 * lease), direct=direct)
+    except TransportError as exc:
+        say(f"dectrig {name}: {exc}")
+        return 1
+    try:
+        RoleNode(setup, name, bus, lease=lease).serve()
+        time.sleep(0.05)  # let the last publications leave before closing
+        return 0
+    except RunAborted as exc:
+        say(f"dectrig {name}: {exc}")
+        return 1
+    finally:
+        bus.close()

@@ -1,0 +1,536 @@
+"""The supervisor of a networked run: waits for the roles, runs the clock, collects the
+summary, and decides what a lost role means.
+
+In virtual time it hosts the :class:`Coordinator`. Each role's answer (``clock/done``) is
+handled on zenoh's callback thread as it arrives, and the next superstep's grants go out
+from there. A role alone in its superstep may have passed the next grant on itself
+(``protocol.passed_on``); the supervisor computes the same from its answer and grants
+only the others, and answers may therefore arrive a superstep early (kept until due).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from dectrig_net.admission import SUPERVISOR
+from dectrig_net.console import say
+from dectrig_net.engine import summarize
+from dectrig_net.faults import (
+    DEFAULT_LEASE,
+    LOGGER_WAIT,
+    RoleLost,
+    RunAborted,
+    role_wait,
+    step_timeout,
+)
+from dectrig_net.protocol import Coordinator, Done, Grant, finite, passed_on
+from dectrig_net.roles import Setup, role_names
+from dectrig_net.stats import DelayHistogram
+from dectrig_net.transport import Bus, Inbound, run_key
+from dectrig_net.wire import DONE_KEY, count, done_from_wire, grant_key, grant_to_wire
+
+
+class Supervisor:
+    """Drives a networked run: waits for the roles, runs the clock, collects the summary."""
+
+    def __init__(
+        self,
+        setup: Setup,
+        bus: Bus,
+        *,
+        clock: str = "virtual",
+        speed: float = 1.0,
+        progress: Any = None,
+        on_fault: str = "stop",
+        lease: float = DEFAULT_LEASE,
+        diagnose: Callable[[str], dict[str, str]] | None = None,
+        with_logger: bool = False,
+    ) -> None:
+        self.setup = setup
+        self.bus = bus
+        self.clock = clock
+        self.speed = speed
+        self.names = role_names(setup.n)
+        self.progress = progress
+        self.on_fault = on_fault
+        self.lease = lease
+        self.with_logger = with_logger
+        # role -> abnormal process states ({"router": "killed by SIGKILL"}), from the
+        # launcher that owns the processes; None when the roles were started by hand
+        self.diagnose = diagnose
+        self.refused = 0  # well-formed but wrong messages on the supervisor's keys
+        self.alive: set[str] = set()
+        self.lost: dict[str, float] = {}
+        self.lost_order: list[str] = []  # roles in the order their tokens vanished
+        self.lost_wall: dict[str, float] = {}  # when the loss was seen (time.time())
+        self._handled: set[str] = set()  # losses already acted on
+        self.dropped: set[str] = set()  # sensors the run goes on without (--on-fault continue)
+        self.acked: dict[tuple[str, str], int] = {}  # (src, dst) -> messages acknowledged
+        self._finishing = False
+        self.left: set[str] = set()  # roles gone after the finish
+        self.coord_messages = 0
+        self.tx_so_far: dict[str, int] = {}
+        self.logger_report: dict[str, Any] | None = None
+        self.reports: dict[str, dict[str, Any]] = {}
+        # virtual time, shared with the callback thread that answers clock/done
+        self.lock = threading.Lock()
+        self.coord: Coordinator | None = None
+        self.grants: dict[str, Grant] = {}  # role -> its grant in the current superstep
+        self.early: dict[int, list[Done]] = {}  # answers to supersteps not yet planned
+        self.passed: dict[int, dict[str, Grant]] = {}  # step -> grants roles passed on
+        self.over = threading.Event()  # the coordinator has nothing left to grant
+        self.failure: str | None = None  # a protocol violation seen in a callback
+        self.progress_at = time.monotonic()
+        for key in [*(grant_key(n) for n in self.names), "ctl/prepare", "ctl/start",
+                    "ctl/finish", "ctl/abort"]:
+            bus.declare(key)
+        bus.subscribe(DONE_KEY, self._on_done)
+        bus.subscribe("ctl/ready")
+        bus.subscribe("report/**", limit=None)  # a long run's report is big
+        bus.subscribe("ctl/halt")
+        bus.subscribe("status/**")
+        bus.watch_liveliness("alive/**")
+
+    # -- presence ------------------------------------------------------------------
+    def _presence(self, msg: Inbound, t: float) -> None:
+        kind, key = str(msg.body).split(" ", 1)
+        role = key.split("alive/", 1)[-1]
+        if role not in (*self.names, "logger"):
+            return  # a foreign token on alive/** says nothing about this run's roles
+        if kind == "PUT":
+            self.alive.add(role)
+        elif self._finishing:
+            self.alive.discard(role)  # leaving after the finish is the normal end
+            self.left.add(role)
+        elif role not in self.lost:
+            self.alive.discard(role)
+            self.lost[role] = t
+            self.lost_wall[role] = msg.arrival
+            self.lost_order.append(role)
+
+    def _waited(self) -> list[str]:
+        """Who must be up before the start: the roles, and the logger if there is one."""
+        return [*self.names, "logger"] if self.with_logger else list(self.names)
+
+    def wait_for_roles(self, timeout: float | None = None) -> None:
+        timeout = role_wait(len(self._waited())) if timeout is None else timeout
+        deadline = time.monotonic() + timeout
+        while set(self._waited()) - self.alive:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                missing = ", ".join(sorted(set(self._waited()) - self.alive))
+                raise RunAborted(f"these roles did not come up within {timeout:.0f} s: {missing}")
+            msg = self.bus.get(min(left, 0.1))
+            if msg is not None and msg.key == "@alive":
+                self._presence(msg, 0.0)
+
+    def prepare(self, timeout: float | None = None) -> None:
+        """Ask until every role says its publishers are matched, and ours are too."""
+        timeout = role_wait(len(self._waited())) if timeout is None else timeout
+        ready: set[str] = set()
+        deadline = time.monotonic() + timeout
+        last = 0.0
+        while True:
+            ours = all(self.bus.matched(grant_key(n)) for n in self.names) and self.bus.matched(
+                "ctl/start"
+            )
+            if ours and ready >= set(self._waited()):
+                return
+            if time.monotonic() > deadline:
+                missing = ", ".join(sorted(set(self._waited()) - ready)) or "the supervisor"
+                raise RunAborted(f"not connected within {timeout:.0f} s: {missing}")
+            if time.monotonic() - last > 0.1:
+                last = time.monotonic()
+                self.bus.publish("ctl/prepare", {"logger": self.with_logger})
+            msg = self.bus.get(0.02)
+            if msg is None:
+                continue
+            if msg.key == "ctl/ready":
+                if isinstance(msg.body, dict) and msg.sender == msg.body.get("role"):
+                    self._check_fingerprint(msg.body)
+                    ready.add(msg.sender)
+                else:
+                    self.refused += 1
+            elif msg.key == "@alive":
+                self._presence(msg, 0.0)
+                self._check_lost(0.0)
+
+    def _check_fingerprint(self, ready: dict[str, Any]) -> None:
+        role, theirs = ready.get("role"), ready.get("scenario")
+        if role in self._waited() and theirs != self.setup.fingerprint:
+            raise RunAborted(
+                f"{role} loaded a different scenario or seed (fingerprint {theirs}, the "
+                f"supervisor's {self.setup.fingerprint}): give every process the same "
+                "scenario, --seed and --duration"
+            )
+
+    def _check_lost(self, t: float) -> None:
+        """Act on vanished roles. Under ``--on-fault continue`` a lost sensor is dropped and
+        the run goes on; any other loss ends the run, naming who failed first."""
+        new = [r for r in self.lost_order if r not in self._handled]
+        if not new:
+            return
+        self._handled.update(new)
+        first = new[0]
+        states = self.diagnose(first) if self.diagnose is not None else {}
+        if "router" in states:
+            # Every role loses its connection at once: the router is the one to blame.
+            raise RunAborted(
+                f"the router {states['router']} at plant time {t:.6f} s; "
+                "every role lost its connection"
+            )
+        how = states.get(first, "crashed, was killed or stopped answering")
+        message = f"role {first} disappeared at plant time {self.lost[first]:.6f} s ({how})"
+        sensors_only = all(r.startswith("sensor/") for r in new)
+        if not sensors_only:
+            first = next(r for r in new if not r.startswith("sensor/"))
+            how = states.get(first, "crashed, was killed or stopped answering")
+            raise RunAborted(
+                f"role {first} disappeared at plant time {self.lost[first]:.6f} s ({how})"
+            )
+        if self.on_fault != "continue":
+            raise RoleLost(first, self.lost[first], message)
+        for role in new:
+            self.dropped.add(role)
+            if self.coord is not None:
+                with self.lock:
+                    self.coord.drop(role)
+                    self._advance()
+            say(f"dectrig: {role} lost at plant time {self.lost[role]:.6f} s "
+                f"({states.get(role, 'crashed, killed or hung')}); going on without it")
+
+    # -- virtual time: the coordination, on zenoh's callback thread -------------------
+    def _on_done(self, msg: Inbound) -> None:
+        with self.lock:
+            if self.coord is None or self.over.is_set():
+                return  # the run is over (or never started): late answers are void
+            try:
+                if not isinstance(msg.body, dict):
+                    raise ValueError("not an answer")
+                done = done_from_wire(msg.body)
+                if done.name != msg.sender:
+                    raise ValueError("an answer for another role")
+            except (ValueError, KeyError, TypeError):
+                self.refused += 1
+                return
+            # Grants are passed on at most twice in a row (controller -> plant -> sensors),
+            # so an answer can be at most two supersteps ahead of the coordinator.
+            if not self.coord.step_no <= done.step <= self.coord.step_no + 2:
+                self.refused += 1
+                return
+            self.early.setdefault(done.step, []).append(done)
+            self._advance()
+
+    def _accept(self, done: Done) -> None:
+        assert self.coord is not None
+        try:
+            self.coord.done(done)
+        except RuntimeError:
+            self.refused += 1  # a role that was not asked, or answered twice
+            return
+        grant = self.grants.get(done.name)
+        if grant is not None:
+            for dst, g in passed_on(grant, done).items():
+                self.passed.setdefault(g.step, {})[dst] = g
+        for dst, (n, _first) in done.sent.items():
+            self.acked[(done.name, dst)] = self.acked.get((done.name, dst), 0) + n
+        self.coord_messages += 1
+        self.progress_at = time.monotonic()
+        if done.name.startswith("sensor/"):
+            self.tx_so_far[done.name] = done.transmissions
+
+    def _advance(self) -> None:
+        """Take the answers of the current superstep; when it is complete, grant the next
+        (holding the lock)."""
+        coord = self.coord
+        assert coord is not None
+        while True:
+            for done in self.early.pop(coord.step_no, []):
+                self._accept(done)
+            if not coord.complete:
+                return
+            grant = coord.plan()
+            if grant is None:
+                self.over.set()
+                return
+            passed = self.passed.pop(grant.step, {})
+            self.grants = {}
+            for name in grant.active:
+                mine = Grant(grant.step, grant.t, (name,), {name: grant.expected[name]},
+                             grant.forward)
+                g = passed.pop(name, None)
+                if g is not None:
+                    if (g.t, g.expected[name]) != (grant.t, grant.expected[name]):
+                        self._protocol_error(f"{name} was passed superstep {grant.step} at "
+                                             f"t = {g.t}, the coordinator planned t = {grant.t}")
+                        return
+                    self.grants[name] = g
+                    continue
+                self.grants[name] = mine
+                drop = None
+                if self.dropped:
+                    # What each dropped sensor sent that counts: up to its last acknowledged
+                    # step. The receiver voids the rest, so the cut does not depend on timing.
+                    drop = {d: self.acked.get((d, name), 0) for d in sorted(self.dropped)}
+                self.bus.publish(grant_key(name), grant_to_wire(mine, name, drop))
+                self.coord_messages += 1
+            if set(passed) - self.dropped:
+                self._protocol_error(f"superstep {grant.step} was passed on to "
+                                     f"{sorted(passed)}, who are not due in it")
+                return
+
+    def _protocol_error(self, what: str) -> None:
+        self.failure = f"virtual-time protocol violated: {what}"
+        self.over.set()
+
+    def _drive(self) -> None:
+        """Main thread while the callbacks run the clock: losses, timeouts, progress."""
+        coord = self.coord
+        assert coord is not None
+        timeout = step_timeout(self.lease)
+        last_progress = 0.0
+        with self.lock:
+            self._advance()
+        while not self.over.is_set():
+            msg = self.bus.get(0.1)
+            if msg is not None and msg.key == "@alive":
+                self._presence(msg, coord.t)
+            elif msg is not None:
+                self._other(msg, coord.t)
+            self._check_lost(coord.t)
+            if time.monotonic() - self.progress_at > timeout:
+                raise RunAborted(
+                    f"no answer to superstep {coord.step_no} (t = {coord.t}) within "
+                    f"{timeout:.0f} s"
+                )
+            if self.progress is not None and time.monotonic() - last_progress > 0.2:
+                last_progress = time.monotonic()
+                self.progress(coord.t, sum(self.tx_so_far.values()), None)
+        if self.failure is not None:
+            raise RunAborted(self.failure)
+
+    def _other(self, msg: Inbound, t: float) -> None:
+        """A message on the supervisor's queue during the run (not a presence change)."""
+        if msg.key.startswith("report/"):
+            self._take_report(msg)
+        elif msg.key != "ctl/ready":
+            self.refused += 1  # nobody halts or reports status in virtual time
+
+    # -- the run ----------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        wall0 = time.perf_counter()
+        stopped: str | None
+        if self.clock == "virtual":
+            self.coord = Coordinator(self.names, self.setup.duration)
+            self.bus.publish("ctl/start", {"clock": "virtual"})
+            try:
+                self._drive()
+                t_end, stopped = self.coord.end_time, self.coord.halt
+            except RoleLost as exc:  # --on-fault stop: end here, with what the others have
+                t_end, stopped = exc.t, str(exc)
+            coordination = {"rounds": self.coord.rounds, "messages": self.coord_messages}
+        else:
+            start = time.time() + 0.3
+            self.bus.publish("ctl/start", {"clock": "realtime", "wall0": start,
+                                           "speed": self.speed})
+            t_end, stopped = self._wait_realtime(start)
+            coordination = {"rounds": 0, "messages": 0}
+        self._finishing = True
+        with self.lock:
+            self.over.set()  # late answers are void from here on
+        # The logger records why a run stopped early (it does not see clock/done).
+        # "lost": roles that will send no report (a logger need not wait for them)
+        self.bus.publish(
+            "ctl/finish", {"t_end": t_end, "stopped": stopped, "lost": sorted(self.lost)}
+        )
+        reports = self._collect_reports(t_end)
+        transport: dict[str, dict[str, Any]] = {}
+        for rep in reports.values():
+            for link, (mean, mx) in rep.get("transport", {}).items():
+                transport[link] = {"transport_mean": mean, "transport_max": mx}
+        lost_sensors = {r: t for r, t in self.lost.items() if r.startswith("sensor/")}
+        summary = summarize(
+            self.setup,
+            reports,
+            clock=self.clock,
+            end_time=t_end,
+            stopped=stopped,
+            coordination=coordination,
+            wall_time=time.perf_counter() - wall0,
+            lost={int(r.split("/")[1]): t for r, t in lost_sensors.items()} or None,
+            extra_links=transport,
+        )
+        # Only when something happened, so that an undisturbed run's summary stays
+        # identical to ``dectrig simulate``'s.
+        if lost_sensors:
+            summary["lost"] = {
+                r: {
+                    "time": t,
+                    "detected_wall": self.lost_wall.get(r),
+                    "transmissions_before": self.tx_so_far.get(r, 0),
+                    "dropped": r in self.dropped,
+                }
+                for r, t in lost_sensors.items()
+            }
+        refused = self.refused + self.bus.refused
+        if refused:
+            summary.setdefault("malformed", {})["supervisor"] = refused
+        delays: dict[str, DelayHistogram] = {}
+        for rep in reports.values():
+            for kind, wire in rep.get("delays", {}).items():
+                try:
+                    delays.setdefault(str(kind), DelayHistogram()).merge(
+                        DelayHistogram.from_wire(wire)
+                    )
+                except (ValueError, AttributeError):
+                    self.refused += 1
+        if delays:  # real time only: the pooled distribution over every role, wall seconds
+            summary["delays"] = {
+                kind: {"n": h.n, "p50": h.quantile(0.5), "p99": h.quantile(0.99), "max": h.high}
+                for kind, h in delays.items()
+                if h.n
+            }
+        return summary
+
+    def _wait_realtime(self, wall0: float) -> tuple[float, str | None]:
+        duration = self.setup.duration
+        while True:
+            now = (time.time() - wall0) * self.speed
+            if now >= duration + 0.05 * self.speed:
+                return duration, None
+            msg = self.bus.get(0.1)
+            if msg is None:
+                continue
+            if msg.key == "@alive":
+                self._presence(msg, now)
+                if now < duration:
+                    try:
+                        self._check_lost(now)
+                    except RoleLost as exc:
+                        return exc.t, str(exc)
+            elif msg.key == "ctl/halt":
+                o = msg.body
+                if (isinstance(o, dict) and finite(o.get("t"))
+                        and isinstance(o.get("reason"), str) and msg.sender == o.get("role")):
+                    return float(o["t"]), o["reason"]
+                self.refused += 1
+            elif msg.key.startswith("report/"):
+                self._take_report(msg)
+            elif msg.key.startswith("status/"):
+                o = msg.body
+                role = msg.key.split("status/", 1)[1]
+                if (not isinstance(o, dict) or role != msg.sender or not finite(o.get("t"))
+                        or not count(o.get("tx", 0))):
+                    self.refused += 1
+                    continue
+                self.tx_so_far[role] = int(o.get("tx", 0))  # also for a loss report
+                if role == "plant" and self.progress is not None:
+                    self.progress(
+                        float(o["t"]),
+                        sum(v for k, v in self.tx_so_far.items() if k.startswith("sensor/")),
+                        max(0.0, now - float(o["t"])),
+                    )
+
+    def wait_logger(self, timeout: float = LOGGER_WAIT) -> dict[str, Any]:
+        if self.logger_report is not None:
+            return self.logger_report
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.get(0.2)
+            if msg is not None and msg.key.startswith("report/"):
+                self._take_report(msg)
+                if self.logger_report is not None:
+                    return self.logger_report
+        raise RunAborted(f"the logger did not finish its recording within {timeout:.0f} s")
+
+    def _take_report(self, msg: Inbound) -> None:
+        role = msg.key.split("report/", 1)[1]
+        rep = msg.body
+        if not isinstance(rep, dict) or role != msg.sender:
+            self.refused += 1
+            return
+        if role in self.names:
+            self.reports.setdefault(role, rep)  # the first of this run is the one
+        elif role == "logger":
+            self.logger_report = rep
+        else:
+            self.refused += 1
+
+    def _collect_reports(self, t_end: float) -> dict[str, dict[str, Any]]:
+        deadline = time.monotonic() + step_timeout(self.lease)
+        want = set(self.names) - set(self.lost)  # a lost role has nothing to report
+        gone_since: float | None = None
+        while want - set(self.reports):
+            if (self.left & want) - set(self.reports):
+                # Its report may still be on its way (another path than liveliness), but
+                # not for long: a role that left without one crashed while finishing.
+                gone_since = gone_since or time.monotonic()
+                if time.monotonic() - gone_since > 2.0:
+                    gone = ", ".join(sorted((self.left & want) - set(self.reports)))
+                    raise RunAborted(f"role {gone} exited without its final report")
+            msg = self.bus.get(max(0.0, min(0.2, deadline - time.monotonic())))
+            if msg is None:
+                if time.monotonic() > deadline:
+                    missing = ", ".join(sorted(want - set(self.reports)))
+                    raise RunAborted(f"no final report from: {missing}")
+                continue
+            if msg.key.startswith("report/"):
+                self._take_report(msg)
+            elif msg.key == "@alive":
+                self._presence(msg, t_end)
+        return self.reports
+
+
+def supervise(
+    setup: Setup,
+    connect: str,
+    run_id: str,
+    *,
+    clock: str = "virtual",
+    speed: float = 1.0,
+    progress: Any = None,
+    with_logger: bool = False,
+    on_fault: str = "stop",
+    lease: float = DEFAULT_LEASE,
+    diagnose: Callable[[str], dict[str, str]] | None = None,
+    key: bytes | None = None,
+    direct: bool = False,
+) -> dict[str, Any]:
+    bus = Bus(connect, run_id, name=SUPERVISOR, key=run_key() if key is None else key,
+              lease_ms=round(1000 * lease), direct=direct)
+    try:
+        bus.token(f"alive/{SUPERVISOR}")
+        sup = Supervisor(
+            setup,
+            bus,
+            clock=clock,
+            speed=speed,
+            progress=progress,
+            on_fault=on_fault,
+            lease=lease,
+            diagnose=diagnose,
+            with_logger=with_logger,
+        )
+        try:
+            # Inside the try: a role refused while preparing must hear the abort too.
+            sup.wait_for_roles()
+            sup.prepare()
+            summary = sup.run()
+            if with_logger:
+                # The logger reports only after its footer is written: the file is whole.
+                summary["recording"] = sup.wait_logger()
+            return summary
+        except BaseException as exc:
+            if isinstance(exc, RunAborted):
+                reason = str(exc)
+            elif isinstance(exc, (SystemExit, KeyboardInterrupt)):
+                reason = "the launcher was interrupted or terminated"
+            else:
+                reason = f"the supervisor failed ({type(exc).__name__})"
+            bus.publish("ctl/abort", {"reason": reason[:300]})
+            raise
+    finally:
+        bus.close()

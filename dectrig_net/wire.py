@@ -1,0 +1,164 @@
+"""What travels between the processes of a run: keys, and the JSON forms of messages.
+
+Keys inside the run's namespace (``dectrig/<run_id>/``), and who publishes them::
+
+    net/<role>          network messages to a role (envelopes)      plant, controller, sensors
+    clock/grant/<role>  a superstep for one role (virtual time)     supervisor
+    clock/done          a role's answer to a superstep              roles
+    ctl/prepare, ctl/start, ctl/finish, ctl/abort                   supervisor
+    ctl/ready, ctl/halt                                             roles, logger
+    report/<role>       a role's final results                      roles, logger
+    telemetry/<role>    observations for the logger                 roles
+    status/<role>       progress heartbeats (real time)             roles
+    alive/<role>        liveliness tokens                           every process
+
+Every payload is sealed (``auth``): the receiver knows the sender, the key it was
+published on and that it is fresh. The body is JSON (floats round-trip bit for bit);
+a sensing segment travels as base64 float64 (``Segment.to_wire``). An envelope sent in
+virtual time carries the superstep it was sent in (``step``), and may carry the grant
+of the next superstep for its receiver (``grant``, see ``protocol.passed_on``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from dectrig_net.protocol import SCHEMA_VERSION, Done, Envelope, Grant, finite
+from dectrig_net.segments import Segment
+
+
+def net_key(role: str) -> str:
+    return f"net/{role}"
+
+
+def grant_key(role: str) -> str:
+    return f"clock/grant/{role}"
+
+
+DONE_KEY = "clock/done"
+
+
+def _none_if_inf(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _inf_if_none(x: Any) -> float:
+    return math.inf if x is None else float(x)
+
+
+def count(x: Any) -> bool:
+    """A non-negative int that fits the protocol's counters (booleans are not counts)."""
+    return isinstance(x, int) and not isinstance(x, bool) and 0 <= x < 1 << 62
+
+
+def envelope_to_wire(env: Envelope, step: int = 0, grant: Grant | None = None) -> dict[str, Any]:
+    body = env.body
+    if env.kind == "segment":
+        body = {"segment": body["segment"].to_wire()}
+    o: dict[str, Any] = {
+        "v": SCHEMA_VERSION,
+        "kind": env.kind,
+        "src": env.src,
+        "dst": env.dst,
+        "seq": env.seq,
+        "sent": env.sent,
+        "deliver": env.deliver,
+        "body": body,
+        "step": step,
+    }
+    if grant is not None:
+        o["grant"] = grant_to_wire(grant, env.dst)
+    return o
+
+
+def envelope_from_wire(d: Any) -> tuple[Envelope, int, dict[str, Any] | None]:
+    """(envelope, superstep it was sent in, the grant it carries or None); any deviation
+    raises ValueError (the caller counts it)."""
+    if not isinstance(d, dict) or d.get("v") != SCHEMA_VERSION:
+        raise ValueError("wrong schema version")
+    kind, src, dst, seq = d.get("kind"), d.get("src"), d.get("dst"), d.get("seq")
+    sent, deliver, body, step = d.get("sent"), d.get("deliver"), d.get("body"), d.get("step")
+    if not isinstance(src, str) or not isinstance(dst, str) or not isinstance(body, dict):
+        raise ValueError("bad envelope header")
+    if not (count(seq) and count(step) and finite(sent) and finite(deliver)):
+        raise ValueError("bad envelope header")
+    if kind == "segment":
+        try:
+            body = {"segment": Segment.from_wire(body.get("segment"))}  # type: ignore[arg-type]
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
+            raise ValueError("bad segment") from exc
+    elif kind not in ("tx", "u", "params"):
+        raise ValueError("bad envelope kind")
+    grant = d.get("grant")
+    if grant is not None and not isinstance(grant, dict):
+        raise ValueError("bad grant")
+    return Envelope(kind, src, dst, seq, float(sent), float(deliver), body), step, grant
+
+
+def grant_to_wire(g: Grant, name: str, drop: dict[str, int] | None = None) -> dict[str, Any]:
+    o: dict[str, Any] = {"step": g.step, "t": g.t, "expected": g.expected[name]}
+    if g.forward is not None:
+        o["forward"] = g.forward
+    if drop:
+        o["drop"] = drop
+    return o
+
+
+def grant_from_wire(o: dict[str, Any], name: str) -> tuple[Grant, dict[str, int]]:
+    """A grant for ``name`` and the cut-offs it carries; ValueError if malformed."""
+    step, t, expected = o.get("step"), o.get("t"), o.get("expected")
+    drop, forward = o.get("drop", {}), o.get("forward")
+    if not (count(step) and finite(t) and count(expected) and isinstance(drop, dict)):
+        raise ValueError("bad grant")
+    if not all(isinstance(k, str) and count(v) for k, v in drop.items()):
+        raise ValueError("bad grant cut-offs")
+    if forward is not None and not (
+        isinstance(forward, dict) and all(isinstance(k, str) and count(v)
+                                          for k, v in forward.items())
+    ):
+        raise ValueError("bad grant template")
+    return Grant(step, float(t), (name,), {name: expected}, forward), dict(drop)
+
+
+def done_to_wire(d: Done) -> dict[str, Any]:
+    return {
+        "name": d.name,
+        "step": d.step,
+        "next_time": _none_if_inf(d.next_time),
+        "pending_min": _none_if_inf(d.pending_min),
+        "sent": {k: [c, _none_if_inf(t)] for k, (c, t) in d.sent.items()},
+        "halt": d.halt,
+        "tx": d.transmissions,
+    }
+
+
+def done_from_wire(o: dict[str, Any]) -> Done:
+    """ValueError (or KeyError/TypeError) if malformed."""
+    halt = o.get("halt")
+    if halt is not None and not isinstance(halt, str):
+        raise ValueError("bad halt")
+    sent = o["sent"]
+    if not isinstance(sent, dict):
+        raise ValueError("bad sent")
+    out: dict[str, tuple[int, float]] = {}
+    for k, v in sent.items():
+        if not (isinstance(v, list) and len(v) == 2 and count(v[0])):
+            raise ValueError("bad sent")
+        if v[1] is not None and not finite(v[1]):
+            raise ValueError("bad sent")
+        out[str(k)] = (v[0], _inf_if_none(v[1]))
+    for key in ("next_time", "pending_min"):
+        if o[key] is not None and not finite(o[key]):
+            raise ValueError(f"bad {key}")
+    if not (count(o["step"]) and count(o.get("tx", 0)) and isinstance(o["name"], str)):
+        raise ValueError("bad done")
+    return Done(
+        o["name"],
+        o["step"],
+        _inf_if_none(o["next_time"]),
+        _inf_if_none(o["pending_min"]),
+        out,
+        halt,
+        o.get("tx", 0),
+    )

@@ -1,0 +1,102 @@
+"""The admission rules of a role process, without zenoh (``dectrig_net.admission``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dectrig_net.admission import Admission
+from dectrig_net.protocol import Envelope, Grant
+from dectrig_net.segments import NODES, Segment
+from dectrig_net.wire import envelope_to_wire, grant_to_wire
+
+
+def tx(src: str = "sensor/2", index: int = 2, seq: int = 0, **kw: float) -> dict:
+    env = Envelope("tx", src, "controller", seq, kw.get("sent", 0.5), kw.get("deliver", 0.5),
+                   {"index": index, "value": 1.0, "t": 0.5})
+    return envelope_to_wire(env, step=3)
+
+
+def test_a_sensors_transmission_is_admitted_with_its_step() -> None:
+    a = Admission("controller")
+    got = a.envelope("sensor/2", tx())
+    assert got is not None
+    env, step, grant = got
+    assert (env.src, env.seq, step, grant) == ("sensor/2", 0, 3, None)
+    assert a.refused == 0
+
+
+def test_refused_envelopes_are_counted() -> None:
+    a = Admission("controller")
+    cases = [
+        ("sensor/3", tx()),  # sealed by another process than it claims
+        ("sensor/2", tx(index=3)),  # a sensor speaking for another
+        ("sensor/2", tx(sent=0.6, deliver=0.5)),  # delivered before it was sent
+        ("sensor/2", {**tx(), "v": 99}),  # another schema
+        ("sensor/2", {**tx(), "kind": "u"}),  # not a route of the topology
+        ("sensor/2", {**tx(), "dst": "plant"}),  # not for us
+        ("sensor/2", {**tx(), "body": {"index": 2, "value": math.nan}}),
+        ("sensor/2", {**tx(), "seq": -1}),
+        ("sensor/2", [1, 2, 3]),
+        ("sensor/2", {**tx(), "grant": {"step": 4, "t": 0.5, "expected": 1}}),  # sensor grant
+    ]
+    for sender, o in cases:
+        assert a.envelope(sender, o) is None, o
+    assert a.refused == len(cases)
+
+
+def segment_message(grant: Grant | None, t: float = 1.0) -> dict:
+    seg = Segment.from_values(t, 0.05, (0,), np.ones((1, NODES)))
+    env = Envelope("segment", "plant", "sensor/1", 7, t, t, {"segment": seg})
+    return envelope_to_wire(env, step=9, grant=grant)
+
+
+def test_a_grant_passed_on_by_the_plant_rides_on_its_segment() -> None:
+    a = Admission("sensor/1")
+    g = Grant(10, 1.0, ("sensor/1",), {"sensor/1": 12})
+    got = a.envelope("plant", segment_message(g))
+    assert got is not None
+    env, step, grant = got
+    assert isinstance(env.body["segment"], Segment) and step == 9
+    assert grant == Grant(10, 1.0, ("sensor/1",), {"sensor/1": 12})
+    assert a.fresh_grant(grant) is True
+    assert a.fresh_grant(grant) is None  # the same grant on a second message: not new
+    assert a.fresh_grant(Grant(9, 1.0, ("sensor/1",), {"sensor/1": 12})) is False
+    assert a.refused == 1
+    # a passed-on grant for another time than the message's
+    assert a.envelope("plant", segment_message(Grant(11, 2.0, ("sensor/1",),
+                                                     {"sensor/1": 12}))) is None
+
+
+def test_grants_come_from_the_supervisor_only() -> None:
+    a = Admission("plant")
+    g = Grant(2, 0.0, ("plant",), {"plant": 1})
+    wire = grant_to_wire(g, "plant", {"sensor/3": 5})
+    assert a.supervisor_grant("controller", wire) is None
+    got = a.supervisor_grant("supervisor", wire)
+    assert got is not None and got[1] == {"sensor/3": 5}
+    assert a.supervisor_grant("supervisor", {**wire, "step": True}) is None
+    assert a.supervisor_grant("supervisor", {**wire, "t": math.inf}) is None
+    assert a.refused == 3
+
+
+def test_a_cut_voids_what_a_dropped_sensor_sent_after_its_last_acknowledged_step() -> None:
+    a = Admission("controller")
+    assert a.cut("sensor/2", 4)
+    assert not a.cut("sensor/2", 9)  # the first cut is the one
+    env = a.envelope("sensor/2", tx(seq=3))
+    late = a.envelope("sensor/2", tx(seq=4))
+    assert env is not None and late is not None
+    assert not a.void(env[0]) and a.void(late[0])
+
+
+def test_control_and_start() -> None:
+    a = Admission("sensor/1")
+    assert a.control("sensor/2", {"clock": "virtual"}) is None
+    assert a.control("supervisor", "start") is None
+    assert a.start({"clock": "virtual"}) == {"clock": "virtual"}
+    assert a.start({"clock": "realtime", "wall0": 1.0, "speed": 0.0}) is None
+    assert a.start({"clock": "realtime", "wall0": math.nan, "speed": 1.0}) is None
+    assert a.start({"clock": "realtime", "wall0": 1.0, "speed": 0.5}) is not None
+    assert a.refused == 4

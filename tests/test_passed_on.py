@@ -1,0 +1,91 @@
+"""Grants passed on by a role alone in its superstep (``protocol.passed_on``) are exactly
+the coordinator's next superstep, for every step of real runs, ideal and impaired.
+
+No zenoh: the roles and the coordinator run in-process as in ``simulate``, and at each
+superstep the prediction made from the sender's answer is compared with the plan."""
+
+from __future__ import annotations
+
+import pytest
+
+from dectrig_net.protocol import FORWARDERS, Coordinator, Grant, passed_on
+from dectrig_net.roles import make_runner, prepare, role_names
+from dectrig_net.scenario import apply_overrides, load_scenario
+
+
+def check_run(name: str, duration: float, overrides: list[str] | None = None) -> tuple[int, int]:
+    scenario = load_scenario(name)
+    if overrides:
+        scenario = apply_overrides(scenario, overrides)
+    setup = prepare(scenario, duration=duration)
+    names = role_names(setup.n)
+    runners = {n: make_runner(setup, n) for n in names}
+    coord = Coordinator(names, setup.duration)
+    predicted: dict[str, Grant] = {}
+    passes = steps = 0
+    while (grant := coord.plan()) is not None:
+        steps += 1
+        for dst, g in predicted.items():  # what the last step's lone sender passed on
+            assert dst in grant.active, (grant.step, dst, grant.active)
+            assert (g.step, g.t, g.expected[dst]) == (grant.step, grant.t,
+                                                      grant.expected[dst])
+            if g.forward is not None:  # and it may pass on in turn: it is alone now
+                assert grant.active == (dst,) and g.forward == grant.forward
+        passes += bool(predicted)
+        if len(grant.active) == 1 and grant.active[0] in FORWARDERS:
+            assert grant.forward is not None
+        else:
+            assert grant.forward is None
+        results = [runners[n].step(grant.t, grant.step) for n in grant.active]
+        predicted = {}
+        for (sent, _obs, done), n in zip(results, grant.active, strict=True):
+            mine = Grant(grant.step, grant.t, (n,), {n: grant.expected[n]}, grant.forward)
+            predicted.update(passed_on(mine, done))
+            for env in sent:
+                runners[env.dst].receive(env)
+            coord.done(done)
+    return passes, steps
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("batch-reactor", None),
+        ("nonlinear-updates", None),
+        ("batch-reactor", ["network.controller_to_plant.latency=0.001",
+                           "network.sensor_to_controller.loss.model=\"bernoulli\"",
+                           "network.sensor_to_controller.loss.p=0.2"]),
+        ("batch-reactor", ["run.trigger=\"periodic\""]),
+    ],
+)
+def test_passed_on_grants_are_the_coordinators_next_superstep(
+    name: str, overrides: list[str] | None
+) -> None:
+    passes, steps = check_run(name, 0.5, overrides)
+    # most supersteps of an ideal run are passed on (controller -> plant -> sensors)
+    assert passes > 0
+    print(f"{name} {overrides}: {passes} of {steps} supersteps passed on")
+
+
+def test_a_lone_sensor_does_not_pass_on() -> None:
+    from dectrig_net.protocol import Done
+
+    g = Grant(3, 0.5, ("sensor/1",), {"sensor/1": 2}, None)
+    done = Done("sensor/1", 3, 1.0, 2.0, {"controller": (1, 0.5)})
+    assert passed_on(g, done) == {}
+
+
+def test_a_halting_or_lateral_step_passes_nothing() -> None:
+    from dectrig_net.protocol import Done
+
+    tmpl = {"plant": 4, "controller": 7, "sensor/1": 3}
+    g = Grant(5, 1.0, ("controller",), {"controller": 7}, tmpl)
+    late = Done("controller", 5, 2.0, 3.0, {"plant": (1, 1.25)})  # delivered later
+    assert passed_on(g, late) == {}
+    now = Done("controller", 5, 2.0, 3.0, {"plant": (1, 1.0)})
+    (only,) = passed_on(g, now).values()
+    assert only == Grant(6, 1.0, ("plant",), {"plant": 5}, {**tmpl, "plant": 5})
+    busy = Done("controller", 5, 1.0, 3.0, {"plant": (1, 1.0)})  # due again at t
+    assert passed_on(g, busy)["plant"].forward is None
+    halted = Done("controller", 5, 2.0, 3.0, {"plant": (1, 1.0)}, halt="stop")
+    assert passed_on(g, halted) == {}
