@@ -7,8 +7,8 @@ knows who sealed it and on which key. On top of that a role admits
   is the process that sealed it, the route is in the topology (``ROUTES``), a sensor
   speaks only for its own index, its times are ordered (sent <= deliver), and its body
   is usable (``protocol.validate_body``);
-* a grant only from the supervisor on ``clock/grant/<role>``, or from a forwarder
-  (``protocol.FORWARDERS``) riding on a message it sent at the granted time; steps
+* a grant only from the supervisor on ``clock/grant/<role>``, or passed on by a role
+  riding on a message delivered at the granted time (``protocol.passed_on``); steps
   and times only move forward (a repeated step is the same grant passed on twice);
 * control messages only from the supervisor.
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from dectrig_net.protocol import FORWARDERS, Envelope, Grant, finite, validate_body
+from dectrig_net.protocol import Envelope, Grant, finite, validate_body
 from dectrig_net.wire import envelope_from_wire, grant_from_wire
 
 SUPERVISOR = "supervisor"
@@ -69,8 +69,8 @@ class Admission:
             validate_body(env)
             grant = None
             if g is not None:
-                if sender not in FORWARDERS or env.deliver != env.sent:
-                    raise ValueError("a grant from a role that cannot pass one on")
+                if env.deliver != env.sent:
+                    raise ValueError("a grant passed on with a message delivered later")
                 grant, drop = grant_from_wire(g, self.name)
                 if drop or grant.t != env.sent:
                     raise ValueError("a passed-on grant for another time")

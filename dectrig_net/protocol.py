@@ -225,10 +225,15 @@ class RoleRunner:
         return sent, obs
 
 
-# Roles that may pass a grant on with their messages (see ``passed_on``). Not the sensors:
-# a sensor may be lost and the run go on without it, and what it passed on would then
-# depend on when the loss was noticed.
+# Roles that may pass a grant on with their messages (see ``passed_on``). The sensors only
+# when the loss of one ends the run (``--on-fault stop``): if the run went on without a
+# lost sensor, what it had passed on just before would depend on when the loss was noticed.
 FORWARDERS = frozenset({"controller", "plant"})
+
+
+def forwarders(names: list[str], sensors_too: bool) -> frozenset[str]:
+    return FORWARDERS | {n for n in names if n.startswith("sensor/")} if sensors_too \
+        else FORWARDERS
 
 
 @dataclass(frozen=True)
@@ -260,6 +265,8 @@ def passed_on(grant: Grant, done: Done) -> dict[str, Grant]:
     if not now:
         return {}
     after = {r: c + done.sent.get(r, (0, math.inf))[0] for r, c in grant.forward.items()}
+    # A receiver gets the template only if it is a forwarder of any run: a sensor is
+    # given one only by the coordinator, which knows whether sensors may pass on.
     alone = (
         len(now) == 1
         and now[0] in FORWARDERS
@@ -283,6 +290,7 @@ class Coordinator:
     halt_time: float | None = None
     rounds: int = 0  # supersteps granted
     dropped: bool = False  # a role was dropped (see ``drop``)
+    passers: frozenset[str] = FORWARDERS  # who may pass a grant on when alone
     _next: dict[str, float] = field(default_factory=dict)
     _pending: dict[str, float] = field(default_factory=dict)
     _expected: dict[str, int] = field(default_factory=dict)
@@ -315,7 +323,7 @@ class Coordinator:
         self._waiting = set(active)
         self._incoming = {}
         forward = None
-        if len(active) == 1 and active[0] in FORWARDERS and not self.dropped:
+        if len(active) == 1 and active[0] in self.passers and not self.dropped:
             forward = {n: self._expected[n] for n in self.names}
         return Grant(self.step_no, t, active, {n: self._expected[n] for n in active}, forward)
 

@@ -101,7 +101,8 @@ class RoleNode:
 
     @property
     def refused(self) -> int:
-        return self.bus.refused + self.admission.refused + self.runner.rejected
+        """Messages refused on arrival (the runner counts those it rejects at delivery)."""
+        return self.bus.refused + self.admission.refused
 
     # -- callbacks (zenoh's threads) -------------------------------------------
     def _on_net(self, msg: Inbound) -> None:

@@ -26,7 +26,7 @@ from dectrig_net.faults import (
     role_wait,
     step_timeout,
 )
-from dectrig_net.protocol import Coordinator, Done, Grant, finite, passed_on
+from dectrig_net.protocol import Coordinator, Done, Grant, finite, forwarders, passed_on
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, run_key
@@ -167,6 +167,16 @@ class Supervisor:
                 "scenario, --seed and --duration"
             )
 
+    def _check_router(self, t: float) -> None:
+        """The router is the run's meeting point: losing it ends the run, even though the
+        processes of a run on one host are linked to each other directly and go on
+        hearing each other."""
+        if self.bus.router_present():
+            return
+        states = self.diagnose("router") if self.diagnose is not None else {}
+        how = states.get("router", "is gone (the connection to it was lost)")
+        raise RunAborted(f"the router {how} at plant time {t:.6f} s")
+
     def _check_lost(self, t: float) -> None:
         """Act on vanished roles. Under ``--on-fault continue`` a lost sensor is dropped and
         the run goes on; any other loss ends the run, naming who failed first."""
@@ -216,9 +226,9 @@ class Supervisor:
             except (ValueError, KeyError, TypeError):
                 self.refused += 1
                 return
-            # Grants are passed on at most twice in a row (controller -> plant -> sensors),
-            # so an answer can be at most two supersteps ahead of the coordinator.
-            if not self.coord.step_no <= done.step <= self.coord.step_no + 2:
+            # Grants are passed on at most three times in a row (sensor -> controller ->
+            # plant -> sensors), so an answer is at most three supersteps ahead.
+            if not self.coord.step_no <= done.step <= self.coord.step_no + 3:
                 self.refused += 1
                 return
             self.early.setdefault(done.step, []).append(done)
@@ -301,6 +311,7 @@ class Supervisor:
             elif msg is not None:
                 self._other(msg, coord.t)
             self._check_lost(coord.t)
+            self._check_router(coord.t)
             if time.monotonic() - self.progress_at > timeout:
                 raise RunAborted(
                     f"no answer to superstep {coord.step_no} (t = {coord.t}) within "
@@ -324,7 +335,9 @@ class Supervisor:
         wall0 = time.perf_counter()
         stopped: str | None
         if self.clock == "virtual":
-            self.coord = Coordinator(self.names, self.setup.duration)
+            # Sensors pass grants on only if losing one ends the run (see FORWARDERS).
+            self.coord = Coordinator(self.names, self.setup.duration,
+                                     passers=forwarders(self.names, self.on_fault == "stop"))
             self.bus.publish("ctl/start", {"clock": "virtual"})
             try:
                 self._drive()
@@ -402,6 +415,8 @@ class Supervisor:
             if now >= duration + 0.05 * self.speed:
                 return duration, None
             msg = self.bus.get(0.1)
+            if now < duration:
+                self._check_router(now)
             if msg is None:
                 continue
             if msg.key == "@alive":

@@ -266,6 +266,13 @@ class Bus:
             payload = self.sealer.seal(key, encode(obj))
             pub.put(payload)
 
+    def router_present(self) -> bool:
+        """Whether this session still has its link to a router."""
+        try:
+            return any(True for _ in self.session.info.routers_zid())
+        except Exception:  # a closed session
+            return False
+
     def get(self, timeout: float) -> Inbound | None:
         try:
             return (

@@ -39,7 +39,8 @@ def test_refused_envelopes_are_counted() -> None:
         ("sensor/2", {**tx(), "body": {"index": 2, "value": math.nan}}),
         ("sensor/2", {**tx(), "seq": -1}),
         ("sensor/2", [1, 2, 3]),
-        ("sensor/2", {**tx(), "grant": {"step": 4, "t": 0.5, "expected": 1}}),  # sensor grant
+        # a grant passed on with a message delivered after the granted time
+        ("sensor/2", {**tx(deliver=0.7), "grant": {"step": 4, "t": 0.5, "expected": 1}}),
     ]
     for sender, o in cases:
         assert a.envelope(sender, o) is None, o

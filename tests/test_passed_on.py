@@ -8,19 +8,22 @@ from __future__ import annotations
 
 import pytest
 
-from dectrig_net.protocol import FORWARDERS, Coordinator, Grant, passed_on
+from dectrig_net.protocol import Coordinator, Grant, forwarders, passed_on
 from dectrig_net.roles import make_runner, prepare, role_names
 from dectrig_net.scenario import apply_overrides, load_scenario
 
 
-def check_run(name: str, duration: float, overrides: list[str] | None = None) -> tuple[int, int]:
+def check_run(
+    name: str, duration: float, overrides: list[str] | None = None, sensors_pass: bool = True
+) -> tuple[int, int]:
     scenario = load_scenario(name)
     if overrides:
         scenario = apply_overrides(scenario, overrides)
     setup = prepare(scenario, duration=duration)
     names = role_names(setup.n)
     runners = {n: make_runner(setup, n) for n in names}
-    coord = Coordinator(names, setup.duration)
+    passers = forwarders(names, sensors_pass)
+    coord = Coordinator(names, setup.duration, passers=passers)
     predicted: dict[str, Grant] = {}
     passes = steps = 0
     while (grant := coord.plan()) is not None:
@@ -32,7 +35,7 @@ def check_run(name: str, duration: float, overrides: list[str] | None = None) ->
             if g.forward is not None:  # and it may pass on in turn: it is alone now
                 assert grant.active == (dst,) and g.forward == grant.forward
         passes += bool(predicted)
-        if len(grant.active) == 1 and grant.active[0] in FORWARDERS:
+        if len(grant.active) == 1 and grant.active[0] in passers:
             assert grant.forward is not None
         else:
             assert grant.forward is None
@@ -58,21 +61,24 @@ def check_run(name: str, duration: float, overrides: list[str] | None = None) ->
         ("batch-reactor", ["run.trigger=\"periodic\""]),
     ],
 )
+@pytest.mark.parametrize("sensors_pass", [True, False])
 def test_passed_on_grants_are_the_coordinators_next_superstep(
-    name: str, overrides: list[str] | None
+    name: str, overrides: list[str] | None, sensors_pass: bool
 ) -> None:
-    passes, steps = check_run(name, 0.5, overrides)
+    passes, steps = check_run(name, 0.5, overrides, sensors_pass)
     # most supersteps of an ideal run are passed on (controller -> plant -> sensors)
     assert passes > 0
     print(f"{name} {overrides}: {passes} of {steps} supersteps passed on")
 
 
-def test_a_lone_sensor_does_not_pass_on() -> None:
+def test_a_lone_sensor_passes_on_only_with_a_template() -> None:
     from dectrig_net.protocol import Done
 
-    g = Grant(3, 0.5, ("sensor/1",), {"sensor/1": 2}, None)
     done = Done("sensor/1", 3, 1.0, 2.0, {"controller": (1, 0.5)})
-    assert passed_on(g, done) == {}
+    assert passed_on(Grant(3, 0.5, ("sensor/1",), {"sensor/1": 2}, None), done) == {}
+    tmpl = {"controller": 4, "plant": 2, "sensor/1": 2}
+    g = passed_on(Grant(3, 0.5, ("sensor/1",), {"sensor/1": 2}, tmpl), done)["controller"]
+    assert g == Grant(4, 0.5, ("controller",), {"controller": 5}, {**tmpl, "controller": 5})
 
 
 def test_a_halting_or_lateral_step_passes_nothing() -> None:

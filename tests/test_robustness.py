@@ -425,11 +425,9 @@ def _fault_run(target: str, sig: signal.Signals, lease: float | None) -> tuple[R
             w.wait_steps(300)
             t0 = time.time()
             os.kill(run.scan()[target], sig)
-            # a survivor's line comes right after the supervisor acted on the loss
-            detected = min(
-                run.wait_stderr(ROLE_LINE[0] if target != "router" else ROLE_LINE[1], 30),
-                time.time(),
-            )
+            # a survivor's line comes right after the supervisor acted on the loss (the
+            # roles are linked peer to peer: they hear its abort even without the router)
+            detected = min(run.wait_stderr(ROLE_LINE[0], 30), time.time())
             rc = run.wait(30)
         ended = time.time() - t0
         print(f"{target} {sig.name}: detected after {1e3 * (detected - t0):.0f} ms, "
@@ -660,11 +658,13 @@ def test_an_explicit_listen_endpoint_is_the_only_one() -> None:
     port = _free_port()
     with started("batch-reactor", "--no-viz", "--json", "--duration", "2",
                  "--listen", f"tcp/127.0.0.1:{port}", names=ROLES4) as run:
-        pids = [run.proc.pid, *run.scan().values()]
-        socks = assert_loopback_only(pids)
-        assert [(t, a, p) for _pid, t, a, p in socks if t.startswith("tcp")] == [
-            ("tcp", "127.0.0.1", port)
-        ]
+        procs = run.scan()
+        socks = assert_loopback_only([run.proc.pid, *procs.values()])
+        # the router listens where it was told; the other processes of the run (peers
+        # linked directly to each other) each on a port of 127.0.0.1 the OS chose
+        router = [(t, a, p) for pid, t, a, p in socks if pid == procs["router"]]
+        assert [s for s in router if s[0].startswith("tcp")] == [("tcp", "127.0.0.1", port)]
+        assert all(p != port for pid, _t, _a, p in socks if pid != procs["router"])
         assert run.wait(90) == 0, run.stderr()
         run.assert_no_process_left()
 
