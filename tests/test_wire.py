@@ -1,0 +1,94 @@
+"""A run tapped with plain zenoh-python, using no project code (docs/wire.md): a foreign
+subscriber on the run's router sees every sensor transmission, and can read them."""
+
+from __future__ import annotations
+
+import json
+import re
+import secrets
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import pytest
+import zenoh
+
+
+def body(payload: bytes) -> Any:
+    """The JSON body of a sealed payload, by docs/wire.md alone."""
+    ls = payload[0]
+    lk = payload[1 + ls]
+    return json.loads(payload[2 + ls + lk + 8 : -16])
+
+
+def sender_and_key(payload: bytes) -> tuple[str, str]:
+    ls = payload[0]
+    lk = payload[1 + ls]
+    return payload[1 : 1 + ls].decode(), payload[2 + ls : 2 + ls + lk].decode()
+
+
+def client(endpoint: str, run_id: str) -> zenoh.Session:
+    cfg = zenoh.Config()
+    for k, v in {
+        "mode": "client",
+        "scouting/multicast/enabled": False,
+        "connect/endpoints": [endpoint],
+        "namespace": f"dectrig/{run_id}",
+    }.items():
+        cfg.insert_json5(k, json.dumps(v))
+    return zenoh.open(cfg)
+
+
+@pytest.mark.timeout(180)
+def test_a_plain_zenoh_subscriber_sees_every_transmission_of_a_real_time_run() -> None:
+    run_id = f"tap-{secrets.token_hex(3)}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dectrig_net", "run", "batch-reactor", "--clock", "realtime",
+         "--duration", "3", "--no-viz", "--json", "--run-id", run_id],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    seen: list[tuple[str, str, Any]] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        p = sample.payload.to_bytes()
+        with lock:
+            seen.append((*sender_and_key(p), body(p)))
+
+    session = None
+    try:
+        # the launcher prints the router's endpoint at the start (stderr)
+        assert proc.stderr is not None
+        endpoint = None
+        lines = []
+        deadline = time.monotonic() + 60
+        while endpoint is None and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            m = re.search(r"(tcp/127\.0\.0\.1:\d+)", line)
+            if m and run_id in line:
+                endpoint = m.group(1)
+        assert endpoint is not None, "".join(lines)
+        session = client(endpoint, run_id)
+        sub = session.declare_subscriber("net/controller", on_sample)
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+        time.sleep(0.2)
+        del sub
+    finally:
+        if session is not None:
+            session.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    summary = json.loads(out)
+    txs = [b for s, k, b in seen if b.get("kind") == "tx"]
+    assert all(k == "net/controller" and s == b["src"] for s, k, b in seen)
+    assert len(txs) == sum(s["transmissions"] for s in summary["sensors"]) > 0
+    for s in summary["sensors"]:  # and they are the very transmissions, instant by instant
+        mine = sorted(b["sent"] for b in txs if b["src"] == f"sensor/{s['index']}")
+        assert mine == sorted(s["times"])
