@@ -15,6 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
+from dectrig_net.certs import certs_app
 from dectrig_net.scenario import ScenarioError, describe_builtins, load_scenario, to_toml
 
 app = typer.Typer(
@@ -23,6 +24,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Testbed for decentralized event-triggered control over zenoh.",
 )
+app.add_typer(certs_app, name="certs")
 
 ScenarioArg = Annotated[str, typer.Argument(help="Built-in scenario name or path to a TOML file.")]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Seed of every link's random stream.")]

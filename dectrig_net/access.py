@@ -1,0 +1,212 @@
+"""Zenoh's own access control for a run: config entries for the router and the roles.
+
+What the eclipse-zenoh 1.10.2 wheel does (measured, see docs/security.md):
+
+* ``transport/auth/usrpwd``: a router with ``dictionary_file`` admits only sessions
+  that present a listed ``user``/``password``; any other session fails at
+  ``zenoh.open`` with "Unable to connect ... Timeout!" after ``connect/timeout_ms``.
+  The password does not cross the wire (the client answers a nonce challenge with
+  an HMAC of it). The router reads the file once, when it opens: the file can be
+  deleted right after :func:`zenoh.open` returns.
+* ``transport/link/tls``: ``tls/`` endpoints with a CA and per-host certificates;
+  with ``enable_mtls`` on both sides the router refuses a client whose certificate
+  another CA signed (router log: "invalid peer certificate: UnknownIssuer"; the
+  client again only sees the open time out).
+* ``access_control``: rules by ``usernames`` and ``cert_common_names`` on key
+  expressions. A denied session is not told: its ``put`` returns normally and its
+  subscriber is declared, but the router forwards nothing either way (its own
+  subscriber still sees its own puts, which never leave the session).
+
+Everything here is pure: functions return ``{zenoh config key: JSON value}`` dicts
+that the caller inserts with ``config.insert_json5(key, json.dumps(value))``
+(:func:`apply` does exactly that). Only :func:`dictionary_file` touches the disk.
+
+Credentials: every process of a run derives the same per-user password from the
+run key (:func:`password_for`), so no second secret has to be handed around; the
+router writes its dictionary to a 0600 file in a private 0700 directory for the
+moment of opening. Nothing goes in argv.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import hmac
+import json
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+Entries = dict[str, Any]
+
+# Every message kind zenoh's ACL knows; a role of the run may do all of them in its
+# namespace and nothing anywhere else (the admin space included).
+ACL_MESSAGES = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
+PASSWORD_DOMAIN = b"dectrig-net/zenoh-usrpwd/v1\x00"
+# The dictionary file is "user:password" lines; zenoh splits on ':' ';' '=' and
+# newlines, so names are kept to a safe alphabet and passwords are hex.
+USER_RE = re.compile(r"^[A-Za-z0-9_.-]{1,128}$")
+TLS = "transport/link/tls/"
+
+
+class AccessError(ValueError):
+    pass
+
+
+def namespace_keys(run_id: str) -> str:
+    """The key expression of everything a run publishes (the router sees full keys,
+    not the sessions' namespace-relative ones)."""
+    if not re.match(r"^[A-Za-z0-9_-]{1,64}$", run_id):
+        raise AccessError(f"run id {run_id!r}: expected 1-64 letters, digits, '-' or '_'")
+    return f"dectrig/{run_id}/**"
+
+
+def run_user(run_id: str, role: str | None = None) -> str:
+    """The zenoh user name of a run's sessions (one per run, or one per role)."""
+    namespace_keys(run_id)
+    return check_user(f"dectrig-{run_id}" if role is None else f"dectrig-{run_id}.{role}")
+
+
+def check_user(user: str) -> str:
+    if not USER_RE.match(user):
+        raise AccessError(
+            f"zenoh user {user!r}: expected 1-128 letters, digits, '.', '-' or '_'"
+        )
+    return user
+
+
+def password_for(key: bytes, run_id: str, user: str) -> str:
+    """The password of ``user`` in run ``run_id``: HMAC-SHA256(run key, domain | run id |
+    user) as hex. Anyone holding the run key can compute it; nobody else can."""
+    if len(key) < 16:
+        raise AccessError("run key: expected at least 16 bytes")
+    message = PASSWORD_DOMAIN + run_id.encode() + b"\x00" + check_user(user).encode()
+    return hmac.new(key, message, hashlib.sha256).hexdigest()
+
+
+def dictionary_text(key: bytes, run_id: str, users: Iterable[str]) -> str:
+    names = list(dict.fromkeys(users))
+    if not names:
+        raise AccessError("zenoh users: expected at least one")
+    return "".join(f"{u}:{password_for(key, run_id, u)}\n" for u in names)
+
+
+@contextlib.contextmanager
+def dictionary_file(key: bytes, run_id: str, users: Iterable[str]) -> Iterator[Path]:
+    """The router's user/password dictionary as a 0600 file in a fresh 0700 directory,
+    removed on leaving the block. Open the router session inside the block: zenoh
+    reads the file while opening and never again."""
+    text = dictionary_text(key, run_id, users)
+    directory = Path(tempfile.mkdtemp(prefix="dectrig-auth-"))
+    try:
+        path = directory / "usrpwd.txt"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as out:
+            out.write(text)
+        yield path
+    finally:
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+def acl_entries(
+    run_id: str,
+    *,
+    users: Iterable[str] | None = None,
+    cert_common_names: Iterable[str] | None = None,
+) -> Entries:
+    """An ACL that denies everything except, to the given subject, every message kind
+    in ``dectrig/<run_id>/**`` both ways. Given both ``users`` and
+    ``cert_common_names``, a session needs one of each (zenoh ANDs the properties of a
+    subject)."""
+    subject: dict[str, Any] = {"id": "run-roles"}
+    if users is not None:
+        subject["usernames"] = [check_user(u) for u in dict.fromkeys(users)]
+    if cert_common_names is not None:
+        subject["cert_common_names"] = list(dict.fromkeys(cert_common_names))
+    if len(subject) == 1 or any(not v for v in subject.values()):
+        # zenoh reads a subject without properties as "everybody".
+        raise AccessError("ACL: expected at least one user name or certificate common name")
+    return {
+        "access_control": {
+            "enabled": True,
+            "default_permission": "deny",
+            "rules": [
+                {
+                    "id": "run-namespace",
+                    "permission": "allow",
+                    "flows": ["ingress", "egress"],
+                    "messages": list(ACL_MESSAGES),
+                    "key_exprs": [namespace_keys(run_id)],
+                }
+            ],
+            "subjects": [subject],
+            "policies": [{"id": "run", "rules": ["run-namespace"], "subjects": ["run-roles"]}],
+        }
+    }
+
+
+def router_entries(
+    run_id: str,
+    dictionary: Path | str,
+    users: Iterable[str],
+    *,
+    cert_common_names: Iterable[str] | None = None,
+) -> Entries:
+    """(a) A router that admits only sessions in ``dictionary`` and lets only ``users``
+    (and, if given, hosts with these certificate names) into the run's namespace."""
+    return {
+        "transport/auth/usrpwd/dictionary_file": str(dictionary),
+        **acl_entries(run_id, users=users, cert_common_names=cert_common_names),
+    }
+
+
+def client_entries(user: str, password: str) -> Entries:
+    """(b) A role's session presenting its credentials (from :func:`password_for`)."""
+    return {
+        "transport/auth/usrpwd/user": check_user(user),
+        "transport/auth/usrpwd/password": password,
+    }
+
+
+def tls_listen_entries(ca: Path | str, cert: Path | str, key: Path | str) -> Entries:
+    """(c) The router side of ``tls/`` endpoints: its certificate, and the CA that client
+    certificates must come from (mutual TLS: a client without one is refused)."""
+    return {
+        TLS + "root_ca_certificate": str(ca),
+        TLS + "listen_certificate": str(cert),
+        TLS + "listen_private_key": str(key),
+        TLS + "enable_mtls": True,
+    }
+
+
+def tls_connect_entries(ca: Path | str, cert: Path | str, key: Path | str) -> Entries:
+    """(c) The client side: the CA the router's certificate must come from (and name
+    the address connected to) and this host's certificate. Without ``enable_mtls`` on
+    the client too, zenoh does not send the certificate (measured)."""
+    return {
+        TLS + "root_ca_certificate": str(ca),
+        TLS + "connect_certificate": str(cert),
+        TLS + "connect_private_key": str(key),
+        TLS + "enable_mtls": True,
+    }
+
+
+def apply(config: Any, entries: Mapping[str, Any]) -> Any:
+    """Insert the entries into a ``zenoh.Config``; returns it."""
+    for key, value in entries.items():
+        config.insert_json5(key, json.dumps(value))
+    return config
