@@ -151,3 +151,25 @@ def test_without_the_acl_an_authenticated_session_sees_everything() -> None:
     assert b"genuine 0" in seen.foreign.bodies()
     assert "alive/plant" in seen.role_late.alive
 
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("acl", [True, False], ids=["acl-denies", "control-no-acl"])
+def test_acl_alone_silences_a_session_without_credentials(acl: bool) -> None:
+    """The ACL by itself, without user/password: the router's own session plays the run
+    (zenoh does not apply the ACL to it), a foreign client has no credentials."""
+    entries = access.acl_entries(RUN, users=[ROLE]) if acl else {}
+    router, endpoint = open_router("tcp/127.0.0.1:0", entries)
+    try:
+        foreign = open_client(endpoint, {}, NS)
+        try:
+            seen = exchange(router, router, foreign, prefix=NS + "/")
+        finally:
+            foreign.close()
+    finally:
+        router.close()
+    assert b"genuine 0" in seen.role.bodies() and "alive/controller" in seen.role_late.alive
+    assert (b"forged 0" in seen.role.bodies()) == (not acl)
+    assert ("alive/plant" in seen.role_late.alive + seen.role_get) == (not acl)
+    assert (b"genuine 0" in seen.foreign.bodies()) == (not acl)
+    assert ("alive/controller" in seen.foreign.alive) == (not acl)

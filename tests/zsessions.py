@@ -61,18 +61,20 @@ def open_client(endpoint: str, entries: dict[str, Any], namespace: str) -> zenoh
 
 @dataclass
 class Seen:
+    prefix: str = ""  # removed from received keys (a session without the namespace)
     data: list[tuple[str, bytes]] = field(default_factory=list)
     alive: list[str] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_data(self, sample: zenoh.Sample) -> None:
         with self.lock:
-            self.data.append((str(sample.key_expr), sample.payload.to_bytes()))
+            key = str(sample.key_expr).removeprefix(self.prefix)
+            self.data.append((key, sample.payload.to_bytes()))
 
     def on_alive(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
             with self.lock:
-                self.alive.append(str(sample.key_expr))
+                self.alive.append(str(sample.key_expr).removeprefix(self.prefix))
 
     def bodies(self) -> set[bytes]:
         with self.lock:
@@ -88,6 +90,18 @@ def wait_for(predicate: Any, timeout: float = WAIT) -> bool:
     return predicate()
 
 
+def tokens(session: zenoh.Session, key: str, tries: int = 5) -> list[str]:
+    """A liveliness query's keys. Under load a query has been seen to come back empty
+    once, even of the session's own token: ask again (a few times) before believing it."""
+    found: list[str] = []
+    for _ in range(tries):
+        found = [str(r.ok.key_expr) for r in session.liveliness().get(key) if r.ok]
+        if found:
+            break
+        time.sleep(0.1)
+    return found
+
+
 @dataclass
 class Exchange:
     role: Seen  # a role's subscriber (data + live liveliness)
@@ -97,14 +111,18 @@ class Exchange:
     foreign_get: list[str]
 
 
-def exchange(role_a: zenoh.Session, role_b: zenoh.Session, foreign: zenoh.Session) -> Exchange:
+def exchange(
+    role_a: zenoh.Session, role_b: zenoh.Session, foreign: zenoh.Session, prefix: str = ""
+) -> Exchange:
     """Role a subscribes; the foreign session subscribes, declares a token and
     publishes; then role b declares a token and publishes. Waits until role a has role
-    b's messages (so anything the foreign session sent earlier had time to arrive)."""
-    role, role_late, other = Seen(), Seen(), Seen()
+    b's messages (so anything the foreign session sent earlier had time to arrive).
+    ``prefix``: the namespace, for role sessions opened without it (a router's own)."""
+    p = prefix
+    role, role_late, other = Seen(p), Seen(p), Seen()
     keep = [
-        role_a.declare_subscriber("**", role.on_data),
-        role_a.liveliness().declare_subscriber("alive/**", role.on_alive, history=True),
+        role_a.declare_subscriber(p + "**", role.on_data),
+        role_a.liveliness().declare_subscriber(p + "alive/**", role.on_alive, history=True),
         foreign.declare_subscriber("**", other.on_data),
         foreign.liveliness().declare_subscriber("alive/**", other.on_alive, history=True),
     ]
@@ -113,17 +131,17 @@ def exchange(role_a: zenoh.Session, role_b: zenoh.Session, foreign: zenoh.Sessio
     for i in range(3):
         foreign.put("to/plant", f"forged {i}".encode())
     time.sleep(SETTLE)
-    keep.append(role_b.liveliness().declare_token("alive/controller"))
+    keep.append(role_b.liveliness().declare_token(p + "alive/controller"))
     for i in range(3):
-        role_b.put("to/plant", f"genuine {i}".encode())
+        role_b.put(p + "to/plant", f"genuine {i}".encode())
     genuine = {f"genuine {i}".encode() for i in range(3)}
     wait_for(lambda: genuine <= role.bodies() and "alive/controller" in role.alive)
     time.sleep(SETTLE)
-    late = role_a.liveliness().declare_subscriber("alive/**", role_late.on_alive, history=True)
+    late = role_a.liveliness().declare_subscriber(p + "alive/**", role_late.on_alive, history=True)
     keep.append(late)
     wait_for(lambda: "alive/controller" in role_late.alive)
-    role_get = [str(r.ok.key_expr) for r in role_a.liveliness().get("alive/**") if r.ok]
-    foreign_get = [str(r.ok.key_expr) for r in foreign.liveliness().get("alive/**") if r.ok]
+    role_get = [k.removeprefix(p) for k in tokens(role_a, p + "alive/**")]
+    foreign_get = tokens(foreign, "alive/**")
     time.sleep(SETTLE)
     for k in keep:
         k.undeclare()
