@@ -215,3 +215,36 @@ def test_property_window_against_a_model(window: int, order: list[int]) -> None:
         assert (verifier.open("k", sealed[seq]) is not None) == fresh, (seq, accepted)
         if fresh:
             accepted.add(seq)
+
+
+def test_a_recorded_run_replayed_and_forged_is_refused_entirely() -> None:
+    """Issue 13 point 1 at the level of the sealing: everything a foreign listener
+    recorded (three senders, several channels), replayed in any order, and forgeries
+    built from it (same header, altered body, sequence numbers ahead) are all refused
+    and counted; the genuine stream was accepted exactly once."""
+    import random
+
+    rng = random.Random(13)
+    senders = {name: Sealer(KEY, RUN, name) for name in ("plant", "controller", "sensor-1")}
+    channels = ["to/plant", "to/controller", "net/s1", "ctl/start"]
+    recorded: list[tuple[str, bytes]] = []
+    for i in range(300):
+        name = rng.choice(list(senders))
+        channel = rng.choice(channels)
+        recorded.append((channel, senders[name].seal(channel, f'{{"i": {i}}}'.encode())))
+    verifier = Verifier(KEY, RUN)
+    assert all(verifier.open(ch, p) is not None for ch, p in recorded)
+    assert verifier.refused == 0
+    replay = recorded[:]
+    rng.shuffle(replay)
+    forged = []
+    for n, (channel, payload) in enumerate(recorded[:100]):
+        body = payload[:-TAG_BYTES]
+        altered = body.replace(b'"i": ', b'"i": 9', 1) + payload[-TAG_BYTES:]
+        seq_at = 4  # version, len(sender), len(channel) come first: seq is bytes 4..12
+        ahead = bytearray(payload)
+        ahead[seq_at : seq_at + 8] = (2**40 + n).to_bytes(8, "big")
+        forged += [(channel, altered), (channel, bytes(ahead))]
+    for channel, payload in replay + forged:
+        assert verifier.open(channel, payload) is None
+    assert verifier.refused == len(replay) + len(forged)
