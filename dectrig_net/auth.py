@@ -104,7 +104,7 @@ def _text(value: str, what: str, limit: int) -> bytes:
 
 class Sealer:
     """Seals the messages one process sends; one instance per process (it owns the
-    sequence numbers)."""
+    sequence numbers). Not thread-safe: seal from one thread."""
 
     def __init__(self, key: bytes, run_id: str, sender: str) -> None:
         # Keep a keyed HMAC whose inner state has absorbed the run prefix; copy() per
@@ -152,7 +152,8 @@ class _Window:
 
 
 class Verifier:
-    """Opens the messages one process receives from all senders of a run."""
+    """Opens the messages one process receives from all senders of a run. Not
+    thread-safe: open from one thread (the main loop, not zenoh's callbacks)."""
 
     def __init__(self, key: bytes, run_id: str, window: int = 4096) -> None:
         if window < 1:
@@ -169,6 +170,9 @@ class Verifier:
         return found
 
     def _open(self, channel: str, payload: bytes) -> tuple[str, int, bytes] | None:
+        # Only byte strings: bytes(n) of an int would allocate n bytes.
+        if not isinstance(payload, bytes | bytearray | memoryview):
+            return None
         try:
             data = bytes(payload)
             expected_channel = channel.encode()

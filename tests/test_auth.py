@@ -32,6 +32,9 @@ def test_round_trip_and_sequence_numbers_per_channel() -> None:
     assert verifier.open("to/plant", sealer.seal("to/plant", b"bb")) == ("plant", 1, b"bb")
     # Another channel counts on its own.
     assert verifier.open("ctl/start", sealer.seal("ctl/start", b"")) == ("plant", 0, b"")
+    # zenoh hands out bytes, but any byte string opens.
+    assert verifier.open("to/plant", bytearray(sealer.seal("to/plant", b"c")))[1:] == (2, b"c")
+    assert verifier.open("to/plant", memoryview(sealer.seal("to/plant", b"d")))[1:] == (3, b"d")
     assert verifier.refused == 0
 
 
@@ -127,7 +130,10 @@ def test_first_message_may_carry_any_sequence_number() -> None:
 
 @pytest.mark.parametrize(
     "payload",
-    [b"", b"\x01", b"\x00" * 40, b"\xff" * 100, b"\x01\xff\xff\xff" + bytes(30), "text", None, 5],
+    [
+        *(b"", b"\x01", b"\x00" * 40, b"\xff" * 100, b"\x01\xff\xff\xff" + bytes(30)),
+        *("text", None, 5, 10**12, bytearray(60), memoryview(bytes(60))),
+    ],
 )
 def test_garbage_is_refused_without_exceptions(payload: object) -> None:
     verifier = Verifier(KEY, RUN)
