@@ -92,9 +92,16 @@ def _run(args: Sequence[str], what: str) -> str:
 def _private_dir(directory: Path) -> Path:
     if directory.exists() and not directory.is_dir():
         raise CertError(f"{directory}: exists and is not a directory")
-    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
-    if directory.stat().st_mode & 0o077:
-        directory.chmod(0o700)
+    if not directory.exists():
+        directory.mkdir(mode=0o700, parents=True)
+        directory.chmod(0o700)  # mkdir's mode is filtered by the umask
+    mode = directory.stat().st_mode & 0o777
+    if mode & 0o077:
+        # Not ours to chmod (it could be a home directory): say what to do.
+        raise CertError(
+            f"{directory}: others may read it (mode {mode:o}); use a new directory or "
+            f"chmod 700 it first"
+        )
     return directory
 
 
@@ -107,6 +114,7 @@ def _check_days(days: int) -> int:
 def init_ca(directory: Path | str, days: int = DEFAULT_DAYS, common_name: str = "") -> Path:
     """Make the lab CA in ``directory``; refuses to replace an existing one (every host
     certificate it signed would stop working)."""
+    _check_days(days)
     d = _private_dir(Path(directory))
     cert, key = d / f"{CA_NAME}.pem", d / f"{CA_NAME}.key"
     for path in (cert, key):
@@ -117,7 +125,7 @@ def init_ca(directory: Path | str, days: int = DEFAULT_DAYS, common_name: str = 
         _run(
             [
                 "req", "-x509", *_CURVE, "-keyout", str(key), "-out", str(cert),
-                "-days", str(_check_days(days)), "-subj", f"/CN={name}",
+                "-days", str(days), "-subj", f"/CN={name}",
                 "-addext", "basicConstraints=critical,CA:TRUE,pathlen:0",
                 "-addext", "keyUsage=critical,keyCertSign,cRLSign",
             ],

@@ -74,11 +74,14 @@ def test_cli_makes_a_ca_and_host_certificates(tmp_path: Path) -> None:
         (["host", "{d}/nothing", "web", "--ip", "127.0.0.1"], "no CA here"),
         (["init", "{d}/ca.pem"], "not a directory"),
         (["init", "{d}/new", "--days", "0"], "--days 0"),
+        (["init", "{d}/open"], "others may read it (mode 755)"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, args: list[str], words: str) -> None:
     d = tmp_path / "c"
     init_ca(d)
+    (d / "open").mkdir(mode=0o755)
+    (d / "open").chmod(0o755)
     issue_host(d, "plant", ["127.0.0.1"])
     proc = dectrig("certs", *(a.format(d=d) for a in args))
     assert proc.returncode == 2, proc
