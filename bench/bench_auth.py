@@ -4,7 +4,7 @@ Per message, side by side in one invocation: a plain ``json.dumps`` + ``json.loa
 of a body like the roles send, and the same plus ``Sealer.seal`` + ``Verifier.open``
 of the encoded bytes. Prints microseconds per message and the ratio, for a small
 (sensor transmission) and a large (plant segment, 1 kHz rows) body. Alternates the
-two variants over several rounds and reports the median round.
+two variants over several rounds and reports the median and the best round.
 
     .venv/bin/python bench/bench_auth.py [--messages 20000] [--rounds 5]
 """
@@ -60,11 +60,13 @@ def main() -> None:
         for _ in range(args.rounds):
             base.append(plain(body, n))
             auth.append(sealed(body, n))
-        b, a = statistics.median(base) / n * 1e6, statistics.median(auth) / n * 1e6
-        print(
-            f"{name:13s} body {size:5d} B: json {b:7.2f} us/msg, json+seal+open {a:7.2f} us/msg, "
-            f"auth adds {a - b:6.2f} us, ratio {a / b:5.2f}"
-        )
+        # Median and best round: on a shared machine the best round is the least disturbed.
+        for label, pick in (("median", statistics.median), ("best", min)):
+            b, a = pick(base) / n * 1e6, pick(auth) / n * 1e6
+            print(
+                f"{name:13s} body {size:5d} B ({label:6s}): json {b:7.2f} us/msg, "
+                f"json+seal+open {a:7.2f} us/msg, auth adds {a - b:6.2f} us, ratio {a / b:5.2f}"
+            )
 
 
 if __name__ == "__main__":
