@@ -1,14 +1,37 @@
-"""Message authentication with the run key, which never leaves the run's processes.
+"""Message authentication with the run key, which itself never goes on the wire.
 
-Every payload on the wire is ``header || body || tag``:
+Every process of a run holds the same secret *run key* (handed to children in the
+environment variable ``DECTRIG_RUN_KEY`` as hex text, never in argv). A sender seals
+each payload with an HMAC tag; a receiver opens it, which checks the tag in
+constant time and refuses replays. The key proves membership of the run; it
+does not tell members apart (any holder can claim any sender name, see the
+README's threat model).
 
-* header: ``u8 len(sender) | sender | u8 len(channel) | channel | u64 seq`` (big endian);
-* tag: the first TAG_BYTES of HMAC-SHA256(key, run_id || header || body).
+Wire format of a sealed payload (all integers big-endian)::
 
-The run id is authenticated but not sent, so a message cannot be replayed into another
-run; the channel (the zenoh key it was published on, inside the run's namespace) is
-authenticated, so it cannot be replayed on another key; the sequence number counts per
-(sender, channel), so a replay on the same key is refused by the receiver's window.
+    header = version:u8 | len(sender):u8 | len(channel):u16 | seq:u64 | sender | channel
+    payload = header | body | tag
+
+* ``version`` is 1. ``sender`` and ``channel`` are UTF-8; ``channel`` is the
+  zenoh key the message is published on, relative to the run's namespace
+  (``"to/plant"``), and the receiver compares it with the key it really
+  arrived on, so a message replayed on another key fails.
+* ``seq`` counts from 0 per (sender, channel) in the sealing process.
+* ``tag`` is the first :data:`TAG_BYTES` bytes of
+  ``HMAC-SHA256(key, DOMAIN | len(run_id):u8 | run_id | header | body)``. The run
+  id is authenticated but not sent, so a message recorded in one run fails in
+  every other run, even one that reuses the key. ``DOMAIN`` separates these
+  tags from any other use of the key.
+
+A 128-bit truncated HMAC-SHA256 tag leaves a forger a 2**-128 chance per try.
+
+Replay window (per (sender, channel)): the receiver keeps the highest sequence
+number accepted so far and a bitmask of the ``window`` numbers below it. A
+number is accepted once; numbers at or below ``highest - window`` are refused
+(they may be old replays that the mask no longer remembers). The first message
+of a pair may carry any number, so a receiver that starts late still accepts a
+sender that has been running. State is created only for messages whose tag
+verified, so only key holders can grow it.
 """
 
 from __future__ import annotations
@@ -19,7 +42,15 @@ import secrets
 import struct
 
 TAG_BYTES = 16
-_SEQ = struct.Struct(">Q")
+KEY_BYTES = 32  # what new_run_key makes
+MIN_KEY_BYTES = 16  # what key_from_env accepts at least (the old token_hex(16) keys)
+VERSION = 1
+DOMAIN = b"dectrig-net/auth/v1\x00"
+_HEAD = struct.Struct(">BBHQ")
+_MAX_SENDER = 0xFF
+_MAX_CHANNEL = 0xFFFF
+_MAX_RUN_ID = 0xFF
+_MAX_SEQ = (1 << 64) - 1
 
 
 class AuthError(ValueError):
@@ -27,96 +58,148 @@ class AuthError(ValueError):
 
 
 def new_run_key() -> bytes:
-    return secrets.token_bytes(32)
+    return secrets.token_bytes(KEY_BYTES)
 
 
 def key_from_env(value: str) -> bytes:
-    """The run key as the launcher hands it to its children: hex text."""
+    """The key from its hex text (``DECTRIG_RUN_KEY``). Errors never repeat the text:
+    it is a secret."""
+    text = value.strip()
+    if not text:
+        raise AuthError("DECTRIG_RUN_KEY is empty: expected the run key as hex text")
     try:
-        key = bytes.fromhex(value)
+        key = bytes.fromhex(text)
     except ValueError:
-        raise AuthError("DECTRIG_RUN_KEY: expected hex text (as the launcher writes it)") from None
-    if len(key) < 16:
-        raise AuthError(f"DECTRIG_RUN_KEY: expected at least 16 bytes of key, got {len(key)}")
+        raise AuthError(
+            f"DECTRIG_RUN_KEY is not hex text ({len(text)} characters): expected "
+            f"{2 * KEY_BYTES} hex digits"
+        ) from None
+    if len(key) < MIN_KEY_BYTES:
+        raise AuthError(
+            f"DECTRIG_RUN_KEY holds {len(key)} bytes: expected at least {MIN_KEY_BYTES} "
+            f"({2 * MIN_KEY_BYTES} hex digits)"
+        )
     return key
 
 
-def _header(sender: str, channel: str, seq: int) -> bytes:
-    s, c = sender.encode(), channel.encode()
-    return bytes([len(s)]) + s + bytes([len(c)]) + c + _SEQ.pack(seq)
+def _check_key(key: bytes) -> bytes:
+    if not isinstance(key, bytes | bytearray) or len(key) < MIN_KEY_BYTES:
+        raise AuthError(f"run key: expected at least {MIN_KEY_BYTES} bytes")
+    return bytes(key)
+
+
+def _run_prefix(run_id: str) -> bytes:
+    raw = run_id.encode()
+    if not raw or len(raw) > _MAX_RUN_ID:
+        raise AuthError(f"run id {run_id!r}: expected 1-{_MAX_RUN_ID} bytes of UTF-8")
+    return DOMAIN + bytes([len(raw)]) + raw
+
+
+def _text(value: str, what: str, limit: int) -> bytes:
+    raw = value.encode()
+    if not raw or len(raw) > limit:
+        raise AuthError(f"{what} {value!r}: expected 1-{limit} bytes of UTF-8")
+    return raw
 
 
 class Sealer:
-    """One sender's side: seals its messages with increasing sequence numbers per channel."""
+    """Seals the messages one process sends; one instance per process (it owns the
+    sequence numbers). Not thread-safe: seal from one thread."""
 
     def __init__(self, key: bytes, run_id: str, sender: str) -> None:
-        if len(sender.encode()) > 255:
-            raise AuthError("sender name longer than 255 bytes")
-        self._mac = hmac.new(key, run_id.encode(), hashlib.sha256)
-        self.sender = sender
+        # Keep a keyed HMAC whose inner state has absorbed the run prefix; copy() per
+        # message saves hashing the key and the prefix again.
+        self._mac = hmac.new(_check_key(key), _run_prefix(run_id), hashlib.sha256)
+        self._sender = _text(sender, "sender", _MAX_SENDER)
         self._seq: dict[str, int] = {}
 
     def seal(self, channel: str, body: bytes) -> bytes:
+        raw_channel = _text(channel, "channel", _MAX_CHANNEL)
         seq = self._seq.get(channel, 0)
+        if seq > _MAX_SEQ:
+            raise AuthError(f"channel {channel!r}: sequence numbers exhausted")
         self._seq[channel] = seq + 1
-        head = _header(self.sender, channel, seq)
+        header = (
+            _HEAD.pack(VERSION, len(self._sender), len(raw_channel), seq)
+            + self._sender
+            + raw_channel
+        )
         mac = self._mac.copy()
-        mac.update(head)
+        mac.update(header)
         mac.update(body)
-        return head + body + mac.digest()[:TAG_BYTES]
+        return b"".join((header, body, mac.digest()[:TAG_BYTES]))
+
+
+class _Window:
+    """Which sequence numbers of one (sender, channel) were accepted already."""
+
+    __slots__ = ("mask", "top")
+
+    def __init__(self, seq: int) -> None:
+        self.top = seq
+        self.mask = 1  # bit i set: top - i was accepted
+
+    def accept(self, seq: int, window: int) -> bool:
+        if seq > self.top:
+            self.mask = ((self.mask << (seq - self.top)) | 1) & ((1 << window) - 1)
+            self.top = seq
+            return True
+        back = self.top - seq
+        if back >= window or self.mask >> back & 1:
+            return False
+        self.mask |= 1 << back
+        return True
 
 
 class Verifier:
-    """A receiver's side: authentic and fresh messages only; everything else is counted."""
+    """Opens the messages one process receives from all senders of a run. Not
+    thread-safe: open from one thread (the main loop, not zenoh's callbacks)."""
 
     def __init__(self, key: bytes, run_id: str, window: int = 4096) -> None:
-        self._mac = hmac.new(key, run_id.encode(), hashlib.sha256)
-        self.window = window
+        if window < 1:
+            raise AuthError(f"replay window {window}: expected at least 1")
+        self._mac = hmac.new(_check_key(key), _run_prefix(run_id), hashlib.sha256)
+        self._window = window
+        self._seen: dict[tuple[bytes, bytes], _Window] = {}
         self.refused = 0
-        # (sender, channel) -> (lowest seq not yet seen, seqs seen above it)
-        self._seen: dict[tuple[str, str], tuple[int, set[int]]] = {}
 
     def open(self, channel: str, payload: bytes) -> tuple[str, int, bytes] | None:
-        parsed = self._parse(payload)
-        if parsed is None:
+        found = self._open(channel, payload)
+        if found is None:
             self.refused += 1
-            return None
-        sender, chan, seq, head_len = parsed
-        mac = self._mac.copy()
-        mac.update(payload[: len(payload) - TAG_BYTES])
-        if not hmac.compare_digest(mac.digest()[:TAG_BYTES], payload[-TAG_BYTES:]):
-            self.refused += 1
-            return None
-        if chan != channel or not self._fresh((sender, chan), seq):
-            self.refused += 1
-            return None
-        return sender, seq, payload[head_len : len(payload) - TAG_BYTES]
+        return found
 
-    @staticmethod
-    def _parse(p: bytes) -> tuple[str, str, int, int] | None:
+    def _open(self, channel: str, payload: bytes) -> tuple[str, int, bytes] | None:
+        # Only byte strings: bytes(n) of an int would allocate n bytes.
+        if not isinstance(payload, bytes | bytearray | memoryview):
+            return None
         try:
-            ls = p[0]
-            sender = p[1 : 1 + ls].decode()
-            lc = p[1 + ls]
-            channel = p[2 + ls : 2 + ls + lc].decode()
-            at = 2 + ls + lc
-            (seq,) = _SEQ.unpack_from(p, at)
-        except (IndexError, UnicodeDecodeError, struct.error):
+            data = bytes(payload)
+            expected_channel = channel.encode()
+        except (TypeError, ValueError, AttributeError, UnicodeError):
             return None
-        head_len = at + _SEQ.size
-        if len(p) < head_len + TAG_BYTES:
+        if len(data) < _HEAD.size + TAG_BYTES:
             return None
-        return sender, channel, seq, head_len
-
-    def _fresh(self, stream: tuple[str, str], seq: int) -> bool:
-        """Each seq once; a stream arrives almost in order, so a window above the lowest
-        gap suffices (a far-ahead seq is refused: it would shift the window)."""
-        base, ahead = self._seen.get(stream, (0, set()))
-        if seq < base or seq in ahead or seq >= base + self.window:
-            return False
-        ahead.add(seq)
-        while base in ahead:
-            ahead.discard(base)
-            base += 1
-        self._seen[stream] = (base, ahead)
-        return True
+        version, n_sender, n_channel, seq = _HEAD.unpack_from(data)
+        start = _HEAD.size + n_sender + n_channel
+        if version != VERSION or n_sender == 0 or start + TAG_BYTES > len(data):
+            return None
+        mac = self._mac.copy()
+        mac.update(memoryview(data)[:-TAG_BYTES])
+        if not hmac.compare_digest(mac.digest()[:TAG_BYTES], data[-TAG_BYTES:]):
+            return None
+        # Authentic from here on: only a key holder made it. Now is it for this key?
+        if data[_HEAD.size + n_sender : start] != expected_channel:
+            return None
+        raw_sender = data[_HEAD.size : _HEAD.size + n_sender]
+        try:
+            sender = raw_sender.decode()
+        except UnicodeDecodeError:
+            return None
+        slot = (raw_sender, expected_channel)
+        seen = self._seen.get(slot)
+        if seen is None:
+            self._seen[slot] = _Window(seq)
+        elif not seen.accept(seq, self._window):
+            return None
+        return sender, seq, data[start:-TAG_BYTES]
