@@ -26,7 +26,7 @@ from typing import Any
 
 import zenoh
 
-from dectrig_net.auth import Sealer, Verifier, key_from_env
+from dectrig_net.auth import AuthError, Sealer, Verifier, key_from_env
 
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -42,11 +42,20 @@ RUN_KEY_ENV = "DECTRIG_RUN_KEY"
 MAX_PAYLOAD = 1 << 20
 
 
+# Roles started by hand without a key share this public one: their messages are
+# sealed, so a replay is still refused, but anyone can forge them.
+NO_KEY = bytes(32)
+
+
 def run_key() -> bytes:
-    """The run key the launcher put in our environment; unset (roles started by hand
-    without it) means the empty key, which authenticates nothing against a listener."""
+    """The run key the launcher put in our environment (or NO_KEY when unset)."""
     value = os.environ.get(RUN_KEY_ENV, "")
-    return key_from_env(value) if value else b""
+    if not value:
+        return NO_KEY
+    try:
+        return key_from_env(value)
+    except AuthError as exc:
+        raise TransportError(str(exc)) from None
 
 
 class TransportError(RuntimeError):
