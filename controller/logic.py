@@ -1,7 +1,7 @@
 """The controller role (no I/O): holds x_s, sends u = k(x_s) on each reception.
 
 With updates enabled (Theorem 3) it also runs the update trigger of
-eq. (ts_calV): after a dwell of ``dwell`` seconds since the last update, as
+eq. (18): after a dwell of ``dwell`` seconds since the last update, as
 soon as the bound calV(x_s) on V(x) falls to ``rho`` times the bound in force,
 it takes V_s = calV(x_s), raises each w_i to max(w_i, M_i(V_s)) (so w_i never
 decreases), sets T_i = Gamma_i(w_i, W_i, V_s) and broadcasts (w, T, V_s).

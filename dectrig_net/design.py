@@ -1,12 +1,12 @@
 """Design mathematics of the paper: the thresholds ``w_i`` and dwell times ``T_i``.
 
-* :func:`tau` -- eq. (tau): time for ``phi' = a0 + a1 phi + a2 phi^2``, ``phi(0) = 0``
+* :func:`tau` -- eq. (10): time for ``phi' = a0 + a1 phi + a2 phi^2``, ``phi(0) = 0``
   to reach ``w``, in closed form;
-* :func:`Gamma` -- eq. (Gamma_i): ``T_i = tau(w_i, a_{0,i}, a_{1,i}, a_{2,i})`` with the
+* :func:`Gamma` -- eq. (11): ``T_i = tau(w_i, a_{0,i}, a_{1,i}, a_{2,i})`` with the
   coefficients of Lemma 2 (Theorem 4 for LTI systems);
 * :func:`compute_design` -- ``w = M(c)``, ``T = Gamma(w, c)``, packed in a :class:`Design`;
 * :func:`quadratic_max_on_sphere` and :func:`update_bound` -- the controller's bound
-  ``calV(x_s)`` on ``V`` (eqs. calV, x_sphere, xc_R) used by Theorem 3's update scheme.
+  ``calV(x_s)`` on ``V`` (eqs. (17) and (40)-(42)) used by Theorem 3's update scheme.
 
 Also the validation helpers shared by the systems (``Q``, ``theta``, ``sigma``, the
 Lyapunov equation), so that every system reports bad input with the same keys.
@@ -78,7 +78,7 @@ def validated_Q(Q: ArrayLike | None, n: int, key: str = "design.Q") -> Matrix:
 
 
 def validated_theta(theta: ArrayLike | None, n: int, key: str = "design.theta") -> Vector:
-    """theta_i > 0 with sum theta_i <= 1 (eq. theta_i); None -> 1/n each."""
+    """theta_i > 0 with sum theta_i <= 1 (eq. (26)); None -> 1/n each."""
     if theta is None:
         return np.full(n, 1.0 / n)
     th = as_finite_array(theta, key, ndim=1)
@@ -135,7 +135,7 @@ def _format_complex(z: complex) -> str:
 
 
 def tau(w: float, a0: float, a1: float, a2: float) -> float:
-    """Time for ``phi' = a0 + a1 phi + a2 phi^2``, ``phi(0) = 0``, to reach ``w`` (eq. tau).
+    """Time for ``phi' = a0 + a1 phi + a2 phi^2``, ``phi(0) = 0``, to reach ``w`` (eq. (10)).
 
     This is ``int_0^w dphi / (a0 + a1 phi + a2 phi^2)`` in closed form. With
     ``Delta = a1^2 - 4 a0 a2``, ``q = sqrt(|Delta|)``:
@@ -183,7 +183,7 @@ def tau(w: float, a0: float, a1: float, a2: float) -> float:
 def gamma_coefficients(
     system: ControlSystem, w: ArrayLike, c: float
 ) -> tuple[Vector, Vector, Vector, float]:
-    """``(W, a0, a1, a2)`` of eq. (Gamma_i) for thresholds ``w`` on the level ``c``.
+    """``(W, a0, a1, a2)`` of eq. (11) for thresholds ``w`` on the level ``c``.
 
     ``W_i = sqrt(sum_j w_j^2 - w_i^2)``, ``a_{0,i} = L_i + D_i W_i``,
     ``a_{1,i} = L + D_i + D W_i``, ``a_2 = D``.
@@ -213,7 +213,7 @@ def gamma_coefficients(
 
 
 def Gamma(system: ControlSystem, w: ArrayLike, c: float) -> Vector:
-    """Dwell times ``T_i = Gamma_i(w_i, W_i, c)`` (eq. Gamma_i; Theorem 4 for LTI)."""
+    """Dwell times ``T_i = Gamma_i(w_i, W_i, c)`` (eq. (11); eq. (28) of Theorem 4 for LTI)."""
     wv = np.asarray(w, dtype=float).reshape(-1)
     _, a0, a1, a2 = gamma_coefficients(system, wv, c)
     return np.array([tau(wv[i], a0[i], a1[i], a2) for i in range(wv.size)])
@@ -229,7 +229,7 @@ class Design:
     """Everything the sensors and the controller need for one level ``c``.
 
     ``w``: thresholds ``w_i = M_i(c)``; ``W``: ``W_i``; ``T``: dwell times (s);
-    ``a0``, ``a1``, ``a2``: coefficients of eq. (Gamma_i); ``P``: the quadratic form of
+    ``a0``, ``a1``, ``a2``: coefficients of eq. (11); ``P``: the quadratic form of
     ``V`` if the system has one (else None); ``eigenvalues``: of the closed-loop
     linearisation at the origin.
     """
@@ -411,7 +411,7 @@ def quadratic_max_on_sphere(P: ArrayLike, center: ArrayLike, R: float) -> float:
 def update_bound(system: ControlSystem, x_s: ArrayLike, w: ArrayLike) -> float:
     """The controller's bound ``calV(x_s) >= max{V(x) : x in R(x_s)}`` (Theorem 3).
 
-    ``R(x_s)`` (eq. calR) lies in the ball ``|x - x_c| <= R`` with
+    ``R(x_s)`` (eq. (16)) lies in the ball ``|x - x_c| <= R`` with
     ``x_c = x_s/(1 - W^2)``, ``R = W |x_s|/(1 - W^2)``, ``W^2 = sum w_i^2`` (eqs.
     x_sphere, xc_R); the max of V over the ball is on its boundary, so this returns
     ``system.V_max_on_sphere(x_c, R)``.

@@ -2,7 +2,7 @@
 
 * :func:`batch_reactor` -- Section V-A, a :class:`~dectrig_net.systems.LinearSystem`.
   The paper prints ``K = -[[...]]``; with that minus sign ``A + BK`` is unstable, and
-  without it ``A + BK`` has the eigenvalues the paper states (ERRATA.md). The gain is
+  without it ``A + BK`` has the eigenvalues the paper states (docs/paper.md, point 1). The gain is
   therefore used WITHOUT the leading minus sign.
 * :func:`cubic_example` -- Section V-B, the second-order system with a cubic term, with
   all bounds as functions of the level ``c`` of ``S(c)``.
@@ -28,7 +28,7 @@ from dectrig_net.design import (
 )
 from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, QuadraticLyapunov, Vector
 
-# Section V-A, as printed (A, B) and with the sign correction of ERRATA.md (K).
+# Section V-A, as printed (A, B) and with the sign correction of docs/paper.md, point 1 (K).
 BATCH_REACTOR_A: tuple[tuple[float, ...], ...] = (
     (1.38, -0.20, 6.71, -5.67),
     (-0.58, -4.29, 0.0, 0.67),
@@ -71,7 +71,7 @@ class CubicExample(QuadraticLyapunov):
     ``D_{2,mu}``:
 
     * ``"mu"``: ``R_1 = mu``. Reproduces the paper's printed ``w_1 = 0.0045`` and
-      ``T = [4, 3.4] ms`` (ERRATA.md), hence the default.
+      ``T = [4, 3.4] ms`` (docs/paper.md, point 2), hence the default.
     * ``"gamma-inverse"``: ``R_1 = gamma_1^{-1}(mu)`` as the text defines it, with
       ``gamma_1(s) = |2PB| (s^3 + 3 mu_1 s^2 + m(c) s) / (sigma theta_1 Q_m)``. Less
       conservative (``w_1 ~ 0.0102``, ``T ~ [9.0, 5.0] ms``) and also valid.
@@ -81,7 +81,7 @@ class CubicExample(QuadraticLyapunov):
     ``L_2 = |r_2(Abar)|``, ``D_2 = D_{2,mu} = sqrt((R_1^2 + 3 mu_1 R_1 + m)^2 + k2^2)``.
     For the whole field the paper prints nothing; ``|f| <= ||Abar|| |x| + D_{2,mu} |x_e|``
     (only f_2 depends on x_e) is used, i.e. ``L = ||Abar||_2``, ``D = D_{2,mu}``
-    (ERRATA.md).
+    (docs/paper.md, point 3).
     """
 
     n: int = 2

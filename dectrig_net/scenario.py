@@ -177,7 +177,7 @@ class RunSpec:
 @dataclass(frozen=True)
 class ControllerSpec:
     updates: bool = False
-    dwell: float = 0.5  # the update trigger's dwell time (script T in eq. ts_calV)
+    dwell: float = 0.5  # the update trigger's dwell time (script T in eq. (18))
     rho: float = 0.5
 
 

@@ -5,9 +5,9 @@ Every system, linear or not, implements :class:`ControlSystem`: the dynamics
 its gradient, and the bounds of Section III of the paper as functions of the
 level ``c`` of the sub-level set ``S(c) = {x : V(x) <= c}``:
 
-* ``M(c)``   -- ``M_i(c)`` of eq. (M_def): ``gamma_i(|e|) <= |e| / M_i(c)``;
-* ``L(c)``, ``D(c)``   -- eq. (lip): ``|f(x, k(x + e))| <= L |x| + D |e|``;
-* ``L_i(c)``, ``D_i(c)`` -- eq. (lip_i), the same for each component ``f_i``.
+* ``M(c)``   -- ``M_i(c)`` of eq. (7): ``gamma_i(|e|) <= |e| / M_i(c)``;
+* ``L(c)``, ``D(c)``   -- eq. (8): ``|f(x, k(x + e))| <= L |x| + D |e|``;
+* ``L_i(c)``, ``D_i(c)`` -- eq. (9), the same for each component ``f_i``.
 
 For an LTI system the bounds hold globally and do not depend on ``c``
 (Theorem 4). A user's nonlinear system is any object with these members,
@@ -62,7 +62,7 @@ class ControlSystem(Protocol):
     def D_i(self, c: float) -> Vector: ...
 
     def V_max_on_sphere(self, center: Vector, radius: float) -> float:
-        """max V(x) over |x - center| = radius (eq. x_sphere; Theorem 3's bound)."""
+        """max V(x) over |x - center| = radius (eqs. (40)-(42); Theorem 3's bound)."""
         ...
 
 
@@ -91,7 +91,7 @@ class LinearSystem(QuadraticLyapunov):
     ``V(x) = x'Px`` with ``P (A+BK) + (A+BK)'P = -Q`` (assumption A3). The bounds of
     Theorem 4 hold globally, so ``M``, ``L``, ``D``, ``L_i``, ``D_i`` ignore ``c``:
 
-    * ``M_i = sigma theta_i Q_m / |c_i(2PBK)|`` (eq. wi_lin; ``c_i`` the i-th column,
+    * ``M_i = sigma theta_i Q_m / |c_i(2PBK)|`` (eq. (27); ``c_i`` the i-th column,
       ``Q_m`` the smallest eigenvalue of Q);
     * ``L = ||A+BK||``, ``D = ||BK||`` (induced 2-norms);
     * ``L_i = |r_i(A+BK)|``, ``D_i = |r_i(BK)|`` (Euclidean norms of the i-th rows).

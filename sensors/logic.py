@@ -2,7 +2,7 @@
 
 Sensor i knows only its own sensing segment x_i(t), the value it last sent
 (x_{i,s}) and its parameters (w_i, T_i). With the paper's decentralized
-trigger, eq. (event_trig_dec), it transmits at
+trigger, eq. (15), it transmits at
 
     t_{j+1} = min { t >= t_j + T_i : |x_{i,s} - x_i(t)| >= w_i |x_i(t)| }.
 

@@ -1,7 +1,7 @@
 """The design against the paper's printed numbers (Section V) and closed-form facts.
 
 Reference values come from the paper (decentralized-event-triggering.tex) and
-ERRATA.md, or are recomputed here from the paper's formulas with independent tools
+docs/paper.md, or are recomputed here from the paper's formulas with independent tools
 (scipy's Lyapunov solver, brentq), never from the code under test.
 """
 
@@ -38,7 +38,7 @@ BR_A = [
     [0.04, 4.27, 1.34, -2.10],
 ]
 BR_B = [[0.0, 0.0], [5.67, 0.0], [1.13, -3.14], [1.13, 0.0]]
-# printed as K = -[[...]]; ERRATA: the minus sign is a misprint
+# printed as K = -[[...]]; docs/paper.md, point 1: the minus sign is a misprint
 BR_K = [[0.1006, -0.2469, -0.0952, -0.2447], [1.4099, -0.1966, 0.0139, 0.0823]]
 BR_THETA = [0.6, 0.17, 0.08, 0.15]
 BR_SIGMA = 0.95
@@ -68,7 +68,7 @@ def test_batch_reactor_T_matches_paper(reactor: LinearSystem) -> None:
 
 
 def test_batch_reactor_w_from_theorem_4(reactor: LinearSystem) -> None:
-    # eq. wi_lin recomputed with scipy's Lyapunov solver (P Abar + Abar' P = -Q)
+    # eq. (27) recomputed with scipy's Lyapunov solver (P Abar + Abar' P = -Q)
     A, B, K = np.array(BR_A), np.array(BR_B), np.array(BR_K)
     Abar = A + B @ K
     P = scipy.linalg.solve_continuous_lyapunov(Abar.T, -np.eye(4))
@@ -94,7 +94,7 @@ def test_batch_reactor_printed_minus_sign_is_rejected() -> None:
     with pytest.raises(DesignError) as err:
         LinearSystem(BR_A, BR_B, -np.array(BR_K), theta=BR_THETA, sigma=BR_SIGMA)
     assert err.value.key == "system.K"
-    # ERRATA: with the sign, A + BK has eigenvalues about 4.41 and 2.03 on the right
+    # docs/paper.md, point 1: with the sign, A + BK has eigenvalues about 4.41 and 2.03 on the right
     assert "4.4" in err.value.message and "2.03" in err.value.message
 
 
@@ -212,7 +212,7 @@ def test_cubic_bounds_on_the_whole_field(error_bound: str) -> None:
     np.testing.assert_allclose(system.L_i(c), np.linalg.norm(ABAR, axis=1))
     assert system.D_i(c)[0] == 0.0
     assert system.D(c) == system.D_i(c)[1]
-    # eqs. lip and lip_i on samples of |x| <= mu, |x_{1,e}| <= R_1, any x_{2,e}
+    # eqs. (8) and (9) on samples of |x| <= mu, |x_{1,e}| <= R_1, any x_{2,e}
     R1 = system.R_1(c)  # type: ignore[attr-defined]
     L, D = system.L(c), system.D(c)
     L_i, D_i = system.L_i(c), system.D_i(c)
@@ -355,7 +355,7 @@ def test_update_bound_requires_W_below_one(reactor: LinearSystem) -> None:
 
 
 def test_update_bound_sphere_of_the_paper() -> None:
-    # eq. xc_R: center x_s/(1 - W^2), radius W |x_s| / (1 - W^2)
+    # eq. (41): center x_s/(1 - W^2), radius W |x_s| / (1 - W^2)
     system = cubic_example()
     w = system.M(10.0)
     xs = np.array([2.9, -2.7])

@@ -4,7 +4,7 @@
   solved by ``solve_ivp``, in each discriminant case; its monotonicity (Remark 2).
 * ``quadratic_max_on_sphere`` against sampled points, a brute-force angle grid with
   local refinement, and the hard case in closed form.
-* ``update_bound`` against ``V`` on the region ``R(x_s)`` of eq. (calR).
+* ``update_bound`` against ``V`` on the region ``R(x_s)`` of eq. (16).
 """
 
 from __future__ import annotations

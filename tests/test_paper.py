@@ -1,4 +1,4 @@
-"""The simulator against the paper's Section V (tolerances from ERRATA.md)."""
+"""The simulator against the paper's Section V (tolerances from docs/paper.md)."""
 
 from __future__ import annotations
 

@@ -95,7 +95,8 @@ def test_batch_reactor_matches_section_5a_with_errata_sign() -> None:
     paper = np.sort_complex(np.array([-2.98 + 1.19j, -2.98 - 1.19j, -3.90, -3.63]))
     assert np.allclose(eig, paper, atol=0.01)
     text = builtin_text("batch-reactor")
-    assert "ERRATA" in text and "ERRATA" in s.description
+    assert "docs/paper.md" in text and "docs/paper.md" in s.description
+    assert "ERRATA" not in text  # a file outside this repository
 
 
 @pytest.mark.parametrize("name", ["nonlinear", "nonlinear-updates"])
