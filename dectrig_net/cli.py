@@ -150,6 +150,7 @@ def design(scenario: ScenarioArg, as_json: JsonOpt = False) -> None:
     d = setup.design.to_dict()
     if as_json:
         typer.echo(json.dumps(d))
+        _design_notes(setup)
         return
     np.set_printoptions(precision=5, suppress=False, linewidth=100)
     typer.echo(f"scenario {setup.scenario.name}   level c = {setup.design.c}")
@@ -167,6 +168,18 @@ def design(scenario: ScenarioArg, as_json: JsonOpt = False) -> None:
             f"{dd.a1[i]:>10.4f} {float(np.broadcast_to(dd.a2, dd.w.shape)[i]):>10.4f} "
             f"{1e3 * dd.T[i]:>9.3f}"
         )
+    _design_notes(setup)
+
+
+def _design_notes(setup: Any) -> None:
+    """Flag dwell times far below the plant's time scale, and hopeless run lengths."""
+    from dectrig_net.feedback import SIMULATE_LIMIT, long_run_warning, short_dwell_notes
+
+    for line in short_dwell_notes(setup):
+        typer.echo(line, err=True)
+    text = long_run_warning(setup, SIMULATE_LIMIT)
+    if text is not None:
+        typer.echo(text, err=True)
 
 
 @app.command()
@@ -176,15 +189,93 @@ def simulate(
     duration: DurationOpt = None,
     seed: SeedOpt = None,
     set_: SetOpt = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress, summary only")] = False,
 ) -> None:
     """Run the closed loop in one process (virtual time, exact event instants)."""
-    from dectrig_net.engine import simulate as run_sim
 
     setup = _setup(scenario, seed, duration, set_)
-    summary = run_sim(setup)
+    _warn_if_long(setup, "simulate")
+    summary = _simulate_with_progress(setup, sys.stderr.isatty() and not (as_json or quiet))
     _emit(summary, as_json)
     if summary.get("stopped"):
         raise typer.Exit(1)
+
+
+def _free_port(*taken: int) -> int:
+    from viz.sinks import free_loopback_port
+
+    port = free_loopback_port()
+    while port in taken:  # two quick calls may return the same port
+        port = free_loopback_port()
+    return port
+
+
+def _web_viewer_for_run(grpc_port: int, web_port: int | None) -> list[str]:
+    """argv of the web viewer beside a served run; its URL goes to stderr now (the page
+    loads while the run starts, and keeps retrying until the live server is up)."""
+    from viz.web import live_viewer_argv, page_url
+
+    port = web_port or _free_port(grpc_port)
+    if not _port_free(port):
+        raise fail(f"--web-port: port {port} is in use on 127.0.0.1")
+    typer.echo(f"web viewer (live while the run lasts): {page_url(port, grpc_port)}", err=True)
+    return live_viewer_argv(port, grpc_port)
+
+
+def _port_free(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _announce_run(run_id: str, endpoint: str) -> None:
+    """The run id and the router endpoint, for a user's own zenoh tools (stderr only)."""
+    from dectrig_net.console import say
+
+    say(f"run id {run_id}; router {endpoint}")
+
+
+def _warn_if_long(setup: Any, command: str) -> None:
+    """Warn on stderr (whatever --json/--quiet) when the design bounds the run's
+    transmissions at a number that takes very long (see dectrig_net/feedback.py)."""
+    from dectrig_net.feedback import RUN_LIMIT, SIMULATE_LIMIT, long_run_warning
+
+    text = long_run_warning(setup, SIMULATE_LIMIT if command == "simulate" else RUN_LIMIT)
+    if text is not None:
+        typer.echo(text, err=True)
+
+
+def _simulate_with_progress(setup: Any, progress: bool) -> dict[str, Any]:
+    """``engine.simulate``, showing plant time and transmissions on a terminal.
+
+    The engine's only hook is its telemetry observer, which also turns on the plant's
+    1 kHz telemetry: a little slower, so it is used only when someone watches."""
+    from dectrig_net.engine import simulate as run_sim
+
+    show = _progress_printer(progress)
+    if show is None:
+        return run_sim(setup)
+    state = {"t": 0.0, "tx": 0}
+
+    def observe(_role: str, outs: list[Any]) -> None:
+        for o in outs:
+            kind = o.body.get("kind")
+            if kind == "tx":
+                state["tx"] += 1
+                state["t"] = max(state["t"], float(o.body["t"]))
+            elif kind == "plant" and o.body["t"]:
+                state["t"] = max(state["t"], float(o.body["t"][-1]))
+        show(state["t"], state["tx"], None)
+
+    try:
+        return run_sim(setup, observe)
+    finally:
+        sys.stderr.write("\n")
 
 
 def _progress_printer(enabled: bool) -> Any:
@@ -227,6 +318,18 @@ def run(
     set_: SetOpt = None,
     on_fault: OnFaultOpt = "stop",
     lease: LeaseOpt = DEFAULT_LEASE,
+    web_port: Annotated[
+        int | None,
+        typer.Option(
+            "--web-port",
+            help="Port of the web viewer that --serve starts on 127.0.0.1 (default: a free "
+            "one); implies --serve",
+        ),
+    ] = None,
+    run_id: Annotated[
+        str | None,
+        typer.Option("--run-id", help="The run's id (zenoh namespace); default: a random one"),
+    ] = None,
 ) -> None:
     """Run the testbed: a zenoh router and one OS process per role."""
     from dectrig_net.launcher import Launch
@@ -239,8 +342,21 @@ def run(
     except TransportError as exc:
         raise fail(f"--listen: {exc}") from None
     _check_fault_options(lease, on_fault)
+    if web_port is not None:
+        if not 1 <= web_port <= 65535:
+            raise fail(f"--web-port: expected a TCP port in [1, 65535], got {web_port}")
+        serve = True
+    if run_id is not None:
+        from dectrig_net.transport import check_run_id
+
+        try:
+            check_run_id(run_id)
+        except TransportError as exc:
+            raise fail(f"--run-id: {exc}") from None
     setup = _setup(scenario, seed, duration, set_)
+    _warn_if_long(setup, "run")
     logger_args = None
+    viewer_argv = None
     if not no_viz:
         from viz.sinks import check_record_path, default_record_path, logger_cli_args
 
@@ -253,7 +369,10 @@ def run(
             record = default_record_path(setup.scenario.name)
             if not as_json and not quiet:
                 typer.echo(f"recording to {record}", err=True)
-        logger_args = logger_cli_args(record, serve)
+        grpc_port = _free_port() if serve else None
+        logger_args = logger_cli_args(record, serve, grpc_port)
+        if grpc_port is not None:
+            viewer_argv = _web_viewer_for_run(grpc_port, web_port)
     install_signal_handlers()
     progress = _progress_printer(sys.stderr.isatty() and not (quiet or as_json))
     launch = Launch(
@@ -265,6 +384,9 @@ def run(
         logger_args=logger_args,
         on_fault=on_fault,
         lease=lease,
+        viewer_argv=viewer_argv,
+        on_router=None if quiet else _announce_run,
+        **({} if run_id is None else {"run_id": run_id}),
     )
     try:
         summary = launch.run()
@@ -416,13 +538,18 @@ def logger(
     duration: DurationOpt = None,
     record: Annotated[Path | None, typer.Option(help="Recording file (.rrd)")] = None,
     serve: Annotated[bool, typer.Option("--serve", help="Serve live (gRPC, 127.0.0.1)")] = False,
+    port: Annotated[
+        int | None, typer.Option("--port", help="Port of the live server (default: a free one)")
+    ] = None,
 ) -> None:
     """The Rerun logger process: subscribes to the run's telemetry and records or serves it."""
     from viz.logger import run_logger
 
     _check_connection(connect, run_id)
+    if port is not None and not 1 <= port <= 65535:
+        raise fail(f"--port: expected a TCP port in [1, 65535], got {port}")
     setup = _setup(scenario, seed, duration)
-    raise typer.Exit(run_logger(setup, connect, run_id, record=record, serve=serve))
+    raise typer.Exit(run_logger(setup, connect, run_id, record=record, serve=serve, port=port))
 
 
 @app.command()
@@ -456,6 +583,63 @@ def report(
         raise fail(str(exc)) from None
     except OSError as exc:
         raise fail(f"--out {out}: cannot write the figures there ({exc.strerror})", 1) from None
+
+
+@app.command()
+def view(
+    recording: Annotated[Path, typer.Argument(help="A .rrd recording of a run")],
+    web: Annotated[
+        bool, typer.Option("--web", help="Serve the web viewer on 127.0.0.1 instead")
+    ] = False,
+    web_port: Annotated[
+        int | None, typer.Option("--web-port", help="Port of the web viewer (default: free)")
+    ] = None,
+) -> None:
+    """Open a recording in the native viewer, or (--web) serve it to a browser on 127.0.0.1."""
+    import os
+    import signal
+    import subprocess
+
+    from viz.inspect import RecordingError, _check_file
+    from viz.web import file_viewer_argv, native_viewer_argv, page_url, wait_listening
+
+    try:
+        _check_file(recording)
+    except RecordingError as exc:
+        raise fail(str(exc)) from None
+    if web_port is not None:
+        if not 1 <= web_port <= 65535:
+            raise fail(f"--web-port: expected a TCP port in [1, 65535], got {web_port}")
+        if not _port_free(web_port):
+            raise fail(f"--web-port: port {web_port} is in use on 127.0.0.1")
+        web = True
+    if not web:
+        argv = native_viewer_argv(recording)
+        os.execv(argv[0], argv)  # the viewer is the process: nothing to clean up after
+    grpc_port = _free_port()
+    port = web_port or _free_port(grpc_port)
+    proc = subprocess.Popen(file_viewer_argv(recording, port, grpc_port),
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    # SIGTERM (a service manager, a test) ends the viewer like Ctrl-C does.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        if not wait_listening(port, 60.0, alive=lambda: proc.poll() is None):
+            err = proc.stderr.read().decode(errors="replace") if proc.poll() is not None else ""
+            raise fail(f"the web viewer did not start: {err.strip()[-300:] or 'timeout'}", 1)
+        typer.echo(f"web viewer: {page_url(port, grpc_port)}  (Ctrl-C to stop)", err=True)
+        proc.wait()
+        raise fail(f"the web viewer exited with status {proc.returncode}", 1)
+    except KeyboardInterrupt:
+        raise typer.Exit(0) from None
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
 
 
 def main() -> None:

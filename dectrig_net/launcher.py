@@ -48,13 +48,13 @@ class ProcessGroup:
     env: dict[str, str] | None = None  # the children's environment (None: ours)
 
     def start(
-        self, name: str, argv: list[str], *, stdout: int | None = None
+        self, name: str, argv: list[str], *, stdout: int | None = None, stderr: int | None = None
     ) -> subprocess.Popen[bytes]:
         proc = subprocess.Popen(
             argv,
             stdin=subprocess.DEVNULL,
             stdout=stdout if stdout is not None else subprocess.DEVNULL,
-            stderr=None,
+            stderr=stderr,
             start_new_session=True,
             env=self.env,
         )
@@ -99,9 +99,9 @@ class ProcessGroup:
         names = [n for n in order if n in self.procs] + [n for n in self.procs if n not in order]
         deadline = time.monotonic() + grace
         for n in names:
-            # The router serves until told to stop, and a stopped (hung) process never
+            # The router and the viewer serve until told to stop, and a stopped (hung) process never
             # exits by itself: waiting for either would only delay the end.
-            if n == "router" or (self.state(n) or "").startswith("is stopped"):
+            if n in ("router", "viewer") or (self.state(n) or "").startswith("is stopped"):
                 continue
             p = self.procs[n]
             try:
@@ -175,6 +175,11 @@ class Launch:
     # Shared only with our children (environment, not argv: /proc/<pid>/cmdline is
     # world-readable), so that nobody else can speak for the run.
     run_key: str = field(default_factory=lambda: secrets.token_hex(16))
+    # Told the run id and the router's endpoint once the router listens, so that a user's
+    # own zenoh tools can join the run (the CLI prints them on stderr).
+    on_router: Callable[[str, str], None] | None = None
+    # argv of a process that lives as long as the run beside the roles (the web viewer).
+    viewer_argv: list[str] | None = None
 
     def _diagnose(self, first: str) -> dict[str, str]:
         states = self.group.diagnose(first)
@@ -199,6 +204,11 @@ class Launch:
             common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed)]
             try:
                 endpoint = start_router(self.group, self.listen, self.lease)
+                if self.on_router is not None:
+                    self.on_router(self.run_id, endpoint)
+                if self.viewer_argv is not None:
+                    # rerun's banner and logs would drown the run's own lines
+                    self.group.start("viewer", self.viewer_argv, stderr=subprocess.DEVNULL)
                 if self.logger_args is not None:
                     self.group.start(
                         "logger",
@@ -229,4 +239,4 @@ class Launch:
                 )
                 return self.summary
             finally:
-                self.group.close(["logger", *names, "router"])
+                self.group.close(["logger", *names, "router", "viewer"])

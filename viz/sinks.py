@@ -51,14 +51,16 @@ def check_record_path(record: Path) -> Path:
     return record
 
 
-def logger_cli_args(record: Path | None, serve: bool) -> list[str]:
-    """The argv tail of ``dectrig logger`` for these sinks."""
+def logger_cli_args(record: Path | None, serve: bool, port: int | None = None) -> list[str]:
+    """The argv tail of ``dectrig logger`` for these sinks (``port``: of the live server)."""
     args: list[str] = []
     if record is not None:
         # Absolute, so the logger process writes where the user meant whatever its cwd.
         args += ["--record", str(Path(record).absolute())]
     if serve:
         args.append("--serve")
+        if port is not None:
+            args += ["--port", str(port)]
     return args
 
 
