@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from viz import schema
@@ -195,7 +196,7 @@ def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path
     if icd is None:
         pytest.skip("no Vulkan software rasterizer: install mesa-vulkan-drivers (lavapipe), "
                     "e.g. as root via scripts/test.sh")
-    from rerun.experimental import ViewerClient
+    from rerun import Viewer  # the supported API (rerun.experimental.ViewerClient is deprecated)
 
     from viz.sinks import free_loopback_port
 
@@ -214,7 +215,7 @@ def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path
         while client is None and time.monotonic() < deadline:
             assert viewer.poll() is None, (tmp_path / "viewer.log").read_text()
             try:
-                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                client = Viewer.connect(f"rerun+http://127.0.0.1:{port}/proxy")
                 state = client.get_state()
             except Exception:
                 client = None
@@ -245,7 +246,6 @@ def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path
     assert not problems, problems
     w, h = png_size(shot)
     assert w >= 800 and h >= 600
-    import numpy as np
     from PIL import Image  # a dependency of rerun-sdk
 
     img = np.asarray(Image.open(shot).convert("RGB"), dtype=np.uint8)
@@ -276,7 +276,7 @@ def test_rows_sent_equal_rows_recorded(batch: tuple[dict[str, Any], Path]) -> No
             bodies += 1
             b = o.body
             if b["kind"] == "plant":
-                for e in (schema.V, schema.DV, schema.STATE_X):
+                for e in (schema.V, schema.LOG_V, schema.DV, schema.STATE_X):
                     sent[e] = sent.get(e, 0) + len(b["t"])
             elif b["kind"] == "tx":
                 for e in (schema.sensor_tx(b["sensor"]), schema.sensor_tx_exact(b["sensor"])):
@@ -296,6 +296,11 @@ def test_rows_sent_equal_rows_recorded(batch: tuple[dict[str, Any], Path]) -> No
     recorded = {e: rec.rows(e) for e in sent}
     assert recorded == sent
     assert sent[schema.V] >= 2000  # 1 kHz of plant time over 2 s
+    # log10 V is V's own rows, logged: checked against numpy on the recorded V
+    v, log_v = rec.column(schema.V), rec.column(schema.LOG_V)
+    assert v is not None and log_v is not None
+    assert np.allclose(log_v.scalars()[:, 0], np.log10(v.scalars()[:, 0]), rtol=0, atol=1e-12)
+    assert log_v.scalars()[-1, 0] < log_v.scalars()[0, 0] - 3  # V falls >3 decades in 2 s
 
 
 # -- 6. report ---------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """The default layout stored in every recording: the panels of the paper's figures.
 
-Left column, as in Fig. 1-3: (a) V(x(t)), (b) dV/dt, (c) inter-transmission
+Left column, as in Fig. 1-3: (a) V(x(t)) beside log10 V (V spans tens of orders of
+magnitude; the viewer has no log axis), (b) dV/dt, (c) inter-transmission
 times per sensor, (d) their cumulative distribution D(T, t). Right column:
 state x_i with the held x_s,i, the event raster, the parameters (w_i, T_i,
 V_s), the network, and the run's metadata.
@@ -21,12 +22,12 @@ def default_blueprint(n: int, updates: bool) -> rrb.Blueprint:
         return rrb.TimeSeriesView(name=name, origin=origin, axis_x=linked, **kwargs)
 
     left = rrb.Vertical(
-        ts("(a) V(x(t))", schema.V),
+        rrb.Horizontal(ts("(a) V(x(t))", schema.V), ts("(a) log10 V(x(t))", schema.LOG_V)),
         ts("(b) dV/dt", schema.DV),
         # Explicit entity lists: an entity filter's wildcard only works as a trailing /**.
         ts("(c) inter-transmission times", schema.SENSORS,
            [f"+ {schema.sensor_interval(i)}" for i in range(1, n + 1)]),
-        rrb.Spatial2DView(name="(d) D(T, t): distribution of inter-transmission times",
+        rrb.Spatial2DView(name="(d) D(T, t): share of inter-transmission times <= T",
                           origin=schema.CDF_ROOT),
     )
     params = rrb.Horizontal(

@@ -22,6 +22,7 @@ import numpy as np
 
 WIDTH = 160.0
 HEIGHT = 90.0
+TEXT_GAP = 12.0  # plot units between rows of text
 
 
 def intervals(times: Sequence[float], t_int: float | None = None) -> np.ndarray:
@@ -60,6 +61,7 @@ class Plot:
     tick_positions: np.ndarray  # (m, 2)
     tick_labels: list[str]
     x_max: float  # seconds at the right edge
+    legend_positions: np.ndarray  # (n, 2): one marker per sensor, right of the plot
 
 
 def staircase(iv: np.ndarray, x_max: float) -> np.ndarray:
@@ -85,18 +87,22 @@ def plot(per_sensor: dict[int, np.ndarray]) -> Plot:
     frame = [np.array([[0.0, 0.0], [0.0, HEIGHT], [WIDTH, HEIGHT]])]
     positions: list[tuple[float, float]] = []
     labels: list[str] = []
+    # Labels have a fixed size on screen while plot units scale with the view: rows of
+    # text are kept TEXT_GAP apart, enough for a view of about 200 px height.
     for k in range(5):  # x ticks at 0, 1/4, ... of the range
         x = WIDTH * k / 4
         frame.append(np.array([[x, HEIGHT], [x, HEIGHT + 2.0]]))
-        positions.append((x, HEIGHT + 6.0))
+        positions.append((x, HEIGHT + 8.0))
         labels.append(f"{1e3 * x_max * k / 4:g} ms")
     for k in range(5):  # y ticks at 0, 25, ..., 100 %
         y = HEIGHT * (1 - k / 4)
         frame.append(np.array([[-2.0, y], [0.0, y]]))
-        positions.append((-10.0, y))
+        positions.append((-16.0, y))
         labels.append(f"{25 * k} %")
-    positions.append((WIDTH / 2, HEIGHT + 13.0))
+    positions.append((WIDTH / 2, HEIGHT + 8.0 + TEXT_GAP))
     labels.append("inter-transmission time T")
-    positions.append((18.0, -6.0))
-    labels.append("D(T, t): share of intervals <= T")
-    return Plot(curves, frame, np.array(positions), labels, x_max)
+    # No title inside the plot: it would sit on the curves' 100 % line in a small view;
+    # the view's name says what the y axis is.
+    # The legend: a column right of the plot, clear of the curves and the tick labels.
+    legend = np.array([(WIDTH + 14.0, TEXT_GAP * k) for k in range(len(curves))]).reshape(-1, 2)
+    return Plot(curves, frame, np.array(positions), labels, x_max, legend)

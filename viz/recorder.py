@@ -113,6 +113,8 @@ class Recorder:
         names = [f"x_{i}" for i in range(1, self.n + 1)]
         colors = [schema.color(i) for i in range(1, self.n + 1)]
         rec.log(schema.V, rr.SeriesLines(names="V(x)", colors=[(86, 180, 233)]), static=True)
+        rec.log(schema.LOG_V, rr.SeriesLines(names="log10 V(x)", colors=[(86, 180, 233)]),
+                static=True)
         rec.log(schema.DV, rr.SeriesLines(names="dV/dt", colors=[(178, 34, 34)]), static=True)
         rec.log(schema.STATE_X, rr.SeriesLines(names=names, colors=colors), static=True)
         rec.log(
@@ -213,8 +215,10 @@ class Recorder:
             ts = body["t"]
             xs = np.asarray(body["x"], dtype=float)  # (n, N)
             # Whole bodies at once: 1 kHz of plant time is the bulk of all rows.
-            for entity, values in ((schema.V, body["V"]), (schema.DV, body["dV"]),
-                                   (schema.STATE_X, list(xs.T))):
+            # V = 0 only at the origin: floored so that the log stays finite.
+            log_v = np.log10(np.maximum(np.asarray(body["V"], dtype=float), 1e-300))
+            for entity, values in ((schema.V, body["V"]), (schema.LOG_V, log_v),
+                                   (schema.DV, body["dV"]), (schema.STATE_X, list(xs.T))):
                 p = self.pending.setdefault(entity, Pending())
                 p.t.extend(ts)
                 p.scalars.extend(values)
@@ -276,8 +280,14 @@ class Recorder:
         p = cdf.plot(per)
         rec.set_time(schema.TIMELINE, duration=t)
         for i, strip in p.curves.items():
-            rec.log(schema.cdf_line(i), rr.LineStrips2D([strip], colors=[schema.color(i)],
-                                                        labels=[f"sensor {i}"]))
+            # No label on the strip: the viewer draws it mid-curve, over the axis labels.
+            rec.log(schema.cdf_line(i), rr.LineStrips2D([strip], colors=[schema.color(i)]))
+        rec.log(
+            schema.CDF_LEGEND,
+            rr.Points2D(p.legend_positions, labels=[f"sensor {i}" for i in p.curves],
+                        colors=[schema.color(i) for i in p.curves], radii=[1.5],
+                        show_labels=True),
+        )
         rec.log(schema.CDF_AXES, rr.LineStrips2D(p.frame, colors=[(90, 90, 90)]))
         rec.log(
             schema.CDF_TICKS,

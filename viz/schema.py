@@ -22,6 +22,9 @@ META_JSON = "meta_json"  # AnyValues component holding the machine-readable meta
 RESULT_JSON = "result_json"
 
 V = "/V"
+# log10 V(x(t)): V spans tens of orders of magnitude and a time-series view has no log
+# axis, so on a linear axis V is a flat line after the first second.
+LOG_V = "/log10V"
 DV = "/dV"
 STATE_X = "/state/x"  # the plant's state, one scalar per component in a row
 STATE_XS = "/state/x_s"  # the controller's held state x_s
@@ -41,6 +44,7 @@ NETWORK = "/network"
 CDF_ROOT = "/cdf"  # the cumulative distribution D(T, t), a 2D plot (see viz.cdf)
 CDF_AXES = "/cdf/axes"
 CDF_TICKS = "/cdf/ticks"
+CDF_LEGEND = "/cdf/legend"
 
 # One colour per sensor, the same in every panel (colour-blind friendly set).
 PALETTE = [
