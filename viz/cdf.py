@@ -104,5 +104,5 @@ def plot(per_sensor: dict[int, np.ndarray]) -> Plot:
     # No title inside the plot: it would sit on the curves' 100 % line in a small view;
     # the view's name says what the y axis is.
     # The legend: a column right of the plot, clear of the curves and the tick labels.
-    legend = np.array([(WIDTH + 14.0, TEXT_GAP * k) for k in range(len(curves))]).reshape(-1, 2)
+    legend = np.array([(WIDTH + 26.0, TEXT_GAP * k) for k in range(len(curves))]).reshape(-1, 2)
     return Plot(curves, frame, np.array(positions), labels, x_max, legend)
