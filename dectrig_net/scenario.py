@@ -85,7 +85,9 @@ class Jitter:
     """Extra delay added to a link's constant latency, in seconds.
 
     ``uniform``: U(low, high).  ``normal``: N(mean, std) truncated to
-    [low, high] (by rejection, so the shape inside the bounds is exact).
+    [low, high] (by rejection, so the shape inside the bounds is exact); in a scenario
+    ``low`` defaults to 0 and ``high`` to ``mean + NORMAL_HIGH_STDS * std`` (so the
+    default is N(mean, std) truncated at 0 only).
     """
 
     dist: Literal["uniform", "normal"]
@@ -206,6 +208,9 @@ MAX_FILE_BYTES = 4 * 1024 * 1024
 MAX_DURATION = 1e6  # plant seconds
 MAX_LINK_DELAY = 10.0  # seconds, for latency and jitter bounds
 MIN_JITTER_MASS = 0.01  # the truncated normal is sampled by rejection
+# The default upper bound of a normal jitter, in standard deviations above the mean: the
+# mass cut off there is below 1e-9, so by default only the truncation at 0 matters.
+NORMAL_HIGH_STDS = 6.0
 _MAX_PARAM_DEPTH = 4
 _MAX_PARAM_ITEMS = 4096
 _MAX_PARAMS = 64
@@ -567,8 +572,8 @@ def _jitter(value: object, path: str) -> Jitter:
     )
     _table(value, path, _JITTER_KEYS[dist], context=f'dist = "{dist}"')
     low = _real(value.get("low", 0.0), f"{path}.low", ge=0.0, le=MAX_LINK_DELAY)
-    high_value = _required(value, "high", path, "a number of seconds")
     if dist == "uniform":
+        high_value = _required(value, "high", path, "a number of seconds")
         high = _real(high_value, f"{path}.high", ge=0.0, le=MAX_LINK_DELAY)
         if high < low:
             raise ScenarioError(f"{path}.high", f"expected a number >= low ({low!r}), got {high!r}")
@@ -582,7 +587,10 @@ def _jitter(value: object, path: str) -> Jitter:
     std = _real(
         _required(value, "std", path, "a number > 0"), f"{path}.std", gt=0.0, le=MAX_LINK_DELAY
     )
-    high = _real(high_value, f"{path}.high", ge=0.0, le=MAX_LINK_DELAY)
+    if "high" in value:
+        high = _real(value["high"], f"{path}.high", ge=0.0, le=MAX_LINK_DELAY)
+    else:
+        high = min(mean + NORMAL_HIGH_STDS * std, MAX_LINK_DELAY)
     if not high > low:
         raise ScenarioError(f"{path}.high", f"expected a number > low ({low!r}), got {high!r}")
     mass = _normal_cdf((high - mean) / std) - _normal_cdf((low - mean) / std)

@@ -898,3 +898,31 @@ def test_round_trip_random_scenarios(s: Scenario) -> None:
     assert again == s
     assert to_toml(again) == text
     assert scenario_from_dict(copy.deepcopy(tomllib.loads(text))) == s
+
+
+def test_normal_jitter_as_the_readme_writes_it() -> None:
+    """``{dist = "normal", mean, std}``: truncated at 0 by default, ``high`` optional
+    (default mean + 6 std, where the cut-off mass is below 1e-9)."""
+    from dectrig_net.links import Link
+    from dectrig_net.scenario import NORMAL_HIGH_STDS
+
+    s = apply_overrides(
+        load_scenario("batch-reactor"),
+        ['network.sensor_to_controller.jitter={ dist = "normal", mean = 0.001, std = 0.002 }'],
+    )
+    j = s.network.sensor_to_controller.jitter
+    assert j == Jitter("normal", low=0.0, high=0.001 + NORMAL_HIGH_STDS * 0.002, mean=0.001,
+                       std=0.002)
+    assert loads_scenario(to_toml(s)) == s  # dectrig show writes the default out
+    # The samples: N(1 ms, 2 ms) truncated to [0, 13 ms]; its mean is known in closed form.
+    from scipy.stats import truncnorm
+
+    link = Link("sensor_to_controller/1", s.network.sensor_to_controller, seed=1)
+    # One message a second: never queued behind the previous one, so delay = jitter.
+    sent = [(float(k), link.transmit(float(k))) for k in range(20_000)]
+    draws = np.array([d - t for t, d in sent if d is not None])
+    assert draws.size == 20_000
+    assert draws.min() >= 0.0 and draws.max() <= j.high
+    a, b = (0.0 - 0.001) / 0.002, (j.high - 0.001) / 0.002
+    expected = truncnorm.mean(a, b, loc=0.001, scale=0.002)
+    assert abs(draws.mean() - expected) < 4 * draws.std() / np.sqrt(draws.size)
