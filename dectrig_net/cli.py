@@ -345,6 +345,8 @@ def run(
     if web_port is not None:
         if not 1 <= web_port <= 65535:
             raise fail(f"--web-port: expected a TCP port in [1, 65535], got {web_port}")
+        if no_viz:
+            raise fail("--web-port: the web viewer shows the logger's data; drop --no-viz")
         serve = True
     if run_id is not None:
         from dectrig_net.transport import check_run_id

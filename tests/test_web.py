@@ -92,15 +92,16 @@ def series_pixels(img: np.ndarray, rgb: tuple[int, int, int]) -> int:
 
 def shows_figures(png: bytes) -> tuple[bool, str]:
     """Whether a screenshot shows the views with data, not a blank page or the splash:
-    a spread of brightness, many colours, and the series colours of sensors 1 and 2
-    (the raster, the intervals, D(T, t)) and of V on screen."""
+    a spread of brightness, many colours, and the series colours of the figures."""
     import io
 
     from PIL import Image  # a dependency of rerun-sdk
 
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.uint8)
     colours = len(np.unique(img.reshape(-1, 3), axis=0))
-    counts = {rgb: series_pixels(img, rgb) for rgb in (schema.color(1), schema.color(2))}
+    # sensors 1 and 2 (raster, intervals, D), V and log10 V (light blue), dV/dt (red)
+    counts = {rgb: series_pixels(img, rgb)
+              for rgb in (schema.color(1), schema.color(2), (86, 180, 233), (178, 34, 34))}
     ok = float(img.std()) > 10.0 and colours > 200 and all(c > 200 for c in counts.values())
     return ok, f"std {img.std():.1f}, {colours} colours, series pixels {counts}"
 
@@ -213,3 +214,14 @@ def test_view_rejects_a_missing_or_foreign_file(tmp_path: Path) -> None:
                             capture_output=True, text=True, timeout=60)
         assert cp.returncode == 2 and why in cp.stderr and "Traceback" not in cp.stderr
         assert cp.stderr.count("\n") == 1, cp.stderr
+
+
+def test_web_port_is_checked_before_anything_starts() -> None:
+    for bad in ("0", "70000"):
+        cp = subprocess.run([PY, "-m", "dectrig_net", "run", "batch-reactor", "--web-port", bad],
+                            cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert cp.returncode == 2 and cp.stderr.startswith("error: --web-port: ")
+        assert cp.stderr.count("\n") == 1 and "Traceback" not in cp.stderr
+    cp = subprocess.run([PY, "-m", "dectrig_net", "run", "batch-reactor", "--web-port", "8080",
+                         "--no-viz"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert cp.returncode == 2 and "drop --no-viz" in cp.stderr
