@@ -268,6 +268,7 @@ def run(
     )
     try:
         summary = launch.run()
+        _EXIT_NOW[0] = True  # every process of the run is gone and its files are closed
     except RunAborted as exc:
         raise fail(f"run failed: {exc}", 1) from None
     except KeyboardInterrupt:
@@ -298,8 +299,7 @@ def router(
     lease: LeaseOpt = DEFAULT_LEASE,
 ) -> None:
     """A zenoh router (prints the endpoint it listens on, then serves until stopped)."""
-    import os
-
+    from dectrig_net.launcher import serve_router
     from dectrig_net.node import install_signal_handlers
     from dectrig_net.transport import TransportError, check_endpoint, open_router
 
@@ -313,20 +313,16 @@ def router(
         session, locators = open_router(listen, lease_ms=round(1000 * lease))
     except Exception as exc:  # zenoh raises its own error type for a busy port
         raise fail(f"cannot listen on {listen}: {exc}", 1) from None
-    try:
-        sys.stdout.write(locators[0] + "\n")
-        sys.stdout.flush()
-        while parent_pid is None or os.getppid() == parent_pid:
-            time.sleep(0.2)
-    finally:
-        session.close()
+    serve_router(session, locators[0], parent_pid)
 
 
 def _role(setup: Any, name: str, connect: str, run_id: str, lease: float) -> None:
     from dectrig_net.node import run_role
+    from dectrig_net.timings import mark
 
     _check_connection(connect, run_id)
     _check_fault_options(lease)
+    mark("setup", name)
     raise typer.Exit(run_role(setup, name, connect, run_id, lease))
 
 
@@ -418,10 +414,12 @@ def logger(
     serve: Annotated[bool, typer.Option("--serve", help="Serve live (gRPC, 127.0.0.1)")] = False,
 ) -> None:
     """The Rerun logger process: subscribes to the run's telemetry and records or serves it."""
+    from dectrig_net.timings import mark
     from viz.logger import run_logger
 
     _check_connection(connect, run_id)
     setup = _setup(scenario, seed, duration)
+    mark("setup", "logger")
     raise typer.Exit(run_logger(setup, connect, run_id, record=record, serve=serve))
 
 
@@ -458,12 +456,26 @@ def report(
         raise fail(f"--out {out}: cannot write the figures there ({exc.strerror})", 1) from None
 
 
+# Set by ``run`` once the launcher has closed everything: the interpreter's own teardown
+# (numpy, scipy, zenoh's runtime) then only costs 0.1-0.6 s of the user's wait.
+_EXIT_NOW = [False]
+
+
 def main() -> None:
     try:
         app()
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         sys.exit(130)
+    except SystemExit as exc:
+        if not _EXIT_NOW[0]:
+            raise
+        import os
+
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == "__main__":

@@ -1,34 +1,48 @@
 """``dectrig run``: a router and every role as its own OS process, then the supervisor.
 
-Processes are started with ``subprocess`` (never a fork after zenoh is open)
-in their own process group, so a terminal's Ctrl-C reaches only the launcher,
-which then shuts the run down in order. Every child also watches its parent
-(the router by pid, the roles by the supervisor's liveliness token), so even a
-SIGKILLed launcher leaves nothing running.
+Each process runs in its own process group, so a terminal's Ctrl-C reaches only
+the launcher, which then shuts the run down in order. Every child also watches its
+parent (the router by pid, the roles by the supervisor's liveliness token), so even
+a SIGKILLed launcher leaves nothing running.
+
+Children are forked from the launcher itself when that is safe: it has imported
+numpy, scipy and zenoh and computed the design already, so a forked role starts in
+milliseconds with bit-identical parameters, where a fresh interpreter spends about
+0.4 s of CPU on imports (nine processes on two cores). Forking is safe only while the
+launcher is single-threaded: no zenoh session has been opened (zenoh's runtime
+threads would be lost in the child, see the project notes) and rerun is not
+imported. Otherwise, or with ``DECTRIG_SPAWN=1``, children are started with
+``subprocess`` as separate ``python -m dectrig_net ...`` commands. A forked child
+takes the command line it would have had as its process title, so ``ps`` (and the
+tests) see the same thing either way.
 """
 
 from __future__ import annotations
 
 import os
 import secrets
+import select
 import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dectrig_net.node import DEFAULT_LEASE, RunAborted, supervise
+from dectrig_net.console import say
+from dectrig_net.node import DEFAULT_LEASE, RunAborted, install_signal_handlers, run_role, supervise
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.scenario import to_toml
-from dectrig_net.transport import RUN_KEY_ENV
+from dectrig_net.timings import ENV as TIMINGS_ENV
+from dectrig_net.timings import mark
+from dectrig_net.transport import RUN_KEY_ENV, open_router
 
 ROUTER_START_TIMEOUT = 10.0
 SHUTDOWN_GRACE = 2.0
+SPAWN_ENV = "DECTRIG_SPAWN"  # "1": never fork, start every child as a fresh interpreter
 
 
 def new_run_id() -> str:
@@ -39,11 +53,87 @@ def cli_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "dectrig_net", *args]
 
 
+def can_fork() -> bool:
+    """Whether forking this process is safe: POSIX and a single thread (see above)."""
+    if os.environ.get(SPAWN_ENV) == "1" or not hasattr(os, "fork"):
+        return False
+    try:
+        return len(os.listdir("/proc/self/task")) == 1
+    except OSError:
+        return False
+
+
+class Forked:
+    """A forked child with the part of ``subprocess.Popen``'s interface the group uses."""
+
+    def __init__(self, pid: int, stdout: Any = None) -> None:
+        self.pid = pid
+        self.stdout = stdout
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere: gone all the same
+                self.returncode = -signal.SIGKILL
+                return self.returncode
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        delay = 0.001
+        while (rc := self.poll()) is None:
+            if end is not None and time.monotonic() >= end:
+                raise subprocess.TimeoutExpired(str(self.pid), timeout or 0.0)
+            # short at first: a role ends a moment after the run does
+            time.sleep(delay if end is None else min(delay, max(0.0, end - time.monotonic())))
+            delay = min(2 * delay, 0.02)
+        return rc
+
+
+def _forked_child(title: str, env: dict[str, str] | None, stdout_fd: int | None,
+                  target: Callable[[], int | None]) -> None:
+    """The life of a forked child: never returns into the launcher's code."""
+    code = 1
+    try:
+        os.setsid()  # its own process group, like start_new_session
+        devnull = os.open(os.devnull, os.O_RDWR)
+        os.dup2(devnull, 0)
+        os.dup2(stdout_fd if stdout_fd is not None else devnull, 1)
+        os.closerange(3, 1 << 16)  # like close_fds: the run's pipes stay with their owners
+        try:  # first: it needs the environment block as the kernel laid it out
+            from setproctitle import setproctitle
+
+            setproctitle(title)
+        except ImportError:  # the title is a courtesy (ps, tests); the run works without
+            pass
+        if env is not None:
+            os.environ.clear()
+            os.environ.update(env)
+        result = target()
+        code = 0 if result is None else int(result)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
 @dataclass
 class ProcessGroup:
     """The run's child processes; ``close`` leaves none of them behind."""
 
-    procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    procs: dict[str, subprocess.Popen[bytes] | Forked] = field(default_factory=dict)
 
     env: dict[str, str] | None = None  # the children's environment (None: ours)
 
@@ -59,6 +149,21 @@ class ProcessGroup:
             env=self.env,
         )
         self.procs[name] = proc
+        return proc
+
+    def fork(
+        self, name: str, argv: list[str], target: Callable[[], int | None],
+        *, stdout_fd: int | None = None,
+    ) -> Forked:
+        """Run ``target`` in a forked child titled ``argv`` (what ``start`` would run)."""
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:
+            mark("setup", name)
+            _forked_child(" ".join(argv), self.env, stdout_fd, target)
+        proc = Forked(pid)
+        self.procs[name] = proc  # type: ignore[assignment]
         return proc
 
     def pids(self) -> dict[str, int]:
@@ -128,25 +233,61 @@ class ProcessGroup:
                     pass
 
 
+def serve_router(session: Any, endpoint: str, parent_pid: int | None) -> None:
+    """Print where the router listens, then serve until its parent is gone or a signal."""
+    try:
+        sys.stdout.write(endpoint + "\n")
+        sys.stdout.flush()
+        while parent_pid is None or os.getppid() == parent_pid:
+            time.sleep(0.2)
+    finally:
+        session.close()
+
+
+def _router_main(listen: str, lease: float, parent_pid: int) -> int:
+    """``dectrig router`` in a forked child (the launcher checked its options already)."""
+    install_signal_handlers()
+    try:
+        session, locators = open_router(listen, lease_ms=round(1000 * lease))
+    except Exception as exc:  # zenoh raises its own error type for a busy port
+        say(f"error: cannot listen on {listen}: {exc}")
+        return 1
+    serve_router(session, locators[0], parent_pid)
+    return 0
+
+
+def _read_line(fd: int, timeout: float) -> str | None:
+    """One line from a pipe within ``timeout`` (None: nothing came; "" at end of file)."""
+    data = b""
+    end = time.monotonic() + timeout
+    while b"\n" not in data:
+        left = end - time.monotonic()
+        if left <= 0 or not select.select([fd], [], [], left)[0]:
+            return None
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            break
+        data += chunk
+    return data.split(b"\n", 1)[0].decode().strip()
+
+
 def start_router(group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE) -> str:
     """Start ``dectrig router`` and read the endpoint it really listens on."""
-    proc = group.start(
-        "router",
-        cli_command(
-            "router", "--listen", listen, "--parent-pid", str(os.getpid()), "--lease", repr(lease)
-        ),
-        stdout=subprocess.PIPE,
+    me = os.getpid()
+    argv = cli_command(
+        "router", "--listen", listen, "--parent-pid", str(me), "--lease", repr(lease)
     )
+    proc: subprocess.Popen[bytes] | Forked
+    if can_fork():
+        r, w = os.pipe()
+        proc = group.fork("router", argv, lambda: _router_main(listen, lease, me), stdout_fd=w)
+        os.close(w)
+        proc.stdout = os.fdopen(r, "rb")
+    else:
+        proc = group.start("router", argv, stdout=subprocess.PIPE)
     assert proc.stdout is not None
-    result: list[str] = []
-
-    def read() -> None:
-        line = proc.stdout.readline().decode().strip() if proc.stdout else ""
-        result.append(line)
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    reader.join(ROUTER_START_TIMEOUT)
+    line = _read_line(proc.stdout.fileno(), ROUTER_START_TIMEOUT)
+    result = [] if line is None else [line]
     if not result or not result[0].startswith("tcp/"):
         try:  # its output ended: it is exiting (it said why on stderr)
             rc = proc.wait(timeout=2.0) if result else None
@@ -189,7 +330,37 @@ class Launch:
                 pass
         return states
 
+    def _role_main(self, name: str, endpoint: str) -> Callable[[], int]:
+        return lambda: run_role(self.setup, name, endpoint, self.run_id, self.lease)
+
+    def _logger_main(self, endpoint: str) -> Callable[[], int]:
+        def main() -> int:
+            from viz.logger import run_logger  # rerun is imported here, after the fork
+            from viz.sinks import parse_logger_args
+
+            record, serve = parse_logger_args(self.logger_args or [])
+            return run_logger(self.setup, endpoint, self.run_id, record=record, serve=serve)
+
+        return main
+
+    def _timed_progress(self) -> Callable[[float, int, float | None], None] | None:
+        """The progress callback, also marking the first superstep's end for the start-up
+        benchmark (the supervisor calls it after its first step)."""
+        if not os.environ.get(TIMINGS_ENV):
+            return self.progress
+        inner, first = self.progress, [True]
+
+        def progress(t: float, tx: int, lag: float | None) -> None:
+            if first[0]:
+                first[0] = False
+                mark("first_step", "launcher")
+            if inner is not None:
+                inner(t, tx, lag)
+
+        return progress
+
     def run(self) -> dict[str, Any]:
+        mark("launch", "launcher")
         names = role_names(self.setup.n)
         self.group.env = {**os.environ, RUN_KEY_ENV: self.run_key}
         with tempfile.TemporaryDirectory(prefix="dectrig-") as tmp:
@@ -199,11 +370,14 @@ class Launch:
             common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed)]
             try:
                 endpoint = start_router(self.group, self.listen, self.lease)
+                mark("router", "launcher")
+                fork = can_fork()
                 if self.logger_args is not None:
-                    self.group.start(
-                        "logger",
-                        cli_command("logger", *common, "--connect", endpoint, *self.logger_args),
-                    )
+                    argv = cli_command("logger", *common, "--connect", endpoint, *self.logger_args)
+                    if fork:
+                        self.group.fork("logger", argv, self._logger_main(endpoint))
+                    else:
+                        self.group.start("logger", argv)
                 for name in names:
                     if name.startswith("sensor/"):
                         argv = cli_command(
@@ -211,7 +385,13 @@ class Launch:
                         )
                     else:
                         argv = cli_command(name, *common, "--connect", endpoint)
-                    self.group.start(name, [*argv, "--lease", repr(self.lease)])
+                    argv += ["--lease", repr(self.lease)]
+                    if fork:
+                        # the child has this very Setup: no scenario file, no design to redo
+                        self.group.fork(name, argv, self._role_main(name, endpoint))
+                    else:
+                        self.group.start(name, argv)
+                mark("spawned", "launcher")
                 if self.on_started is not None:
                     self.on_started(self.group.pids())
                 self.summary = supervise(
@@ -220,13 +400,15 @@ class Launch:
                     self.run_id,
                     clock=self.clock,
                     speed=self.speed,
-                    progress=self.progress,
+                    progress=self._timed_progress(),
                     with_logger=self.logger_args is not None,
                     on_fault=self.on_fault,
                     lease=self.lease,
                     diagnose=self._diagnose,
                     key=self.run_key,
                 )
+                mark("supervised", "launcher")
                 return self.summary
             finally:
                 self.group.close(["logger", *names, "router"])
+                mark("closed", "launcher")

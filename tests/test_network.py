@@ -97,7 +97,8 @@ def _cmdline(pid: int) -> list[str]:
         raw = Path(f"/proc/{pid}/cmdline").read_bytes()
     except (FileNotFoundError, ProcessLookupError):
         return []
-    return [a.decode(errors="replace") for a in raw.split(b"\0") if a]
+    # a child forked by the launcher shows its arguments as one process title
+    return raw.replace(b"\0", b" ").decode(errors="replace").split()
 
 
 def children_of(pid: int) -> dict[int, list[str]]:
@@ -451,6 +452,9 @@ def test_role_that_cannot_start_fails_cleanly(tmp_path: Path) -> None:
         text.replace("dectrig_net.examples:cubic_example", "broken_role_factory:factory")
     )
     env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    # Roles forked from the launcher share its system and never build it again: only
+    # roles started as fresh interpreters can fail this way.
+    env["DECTRIG_SPAWN"] = "1"
     launcher = subprocess.Popen(
         cli("run", str(scenario), "--no-viz", "--json", "--duration", "1"),
         stdout=subprocess.PIPE,

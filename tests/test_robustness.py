@@ -70,8 +70,10 @@ def descendants(pid: int) -> list[int]:
 
 
 def cmdline(pid: int) -> list[str]:
+    """The arguments of a process; a child forked by the launcher shows them as its
+    process title, one string (no test path contains a space)."""
     try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().replace("\0", " ").split()
     except OSError:
         return []
 

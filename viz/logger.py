@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 from dectrig_net.console import say
 from dectrig_net.node import install_signal_handlers
 from dectrig_net.roles import Setup, role_names
+from dectrig_net.timings import mark
 from dectrig_net.transport import Bus, Inbound, TransportError, decode, run_key
 
 if TYPE_CHECKING:
@@ -88,6 +89,7 @@ class LoggerNode:
             port=port,
         )
         self.recorder.log_static(self.rec, self.meta)
+        mark("sinks", "logger")
 
     # -- the loop ------------------------------------------------------------
     def expected(self) -> int | None:
@@ -240,6 +242,7 @@ class LoggerNode:
                 report["problem"] = problem
             try:
                 self.bus.publish("report/logger", report)
+                mark("finalised", "logger")
             except Exception:  # the router may be gone already: the file is what matters
                 pass
         finally:

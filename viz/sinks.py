@@ -6,12 +6,16 @@ import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import rerun as rr
+from typing import TYPE_CHECKING, Any
 
 from dectrig_net.console import say
 from viz.schema import APP_ID
+
+if TYPE_CHECKING:
+    import rerun as rr
+
+# rerun is imported only where a recording is opened: the launcher uses the path helpers
+# here, and importing rerun costs it 0.3 s and starts threads (no fork after that).
 
 RUNS_DIR = Path("runs")
 # The live server keeps at most this much for viewers that connect late.
@@ -62,6 +66,12 @@ def logger_cli_args(record: Path | None, serve: bool) -> list[str]:
     return args
 
 
+def parse_logger_args(args: list[str]) -> tuple[Path | None, bool]:
+    """``(record, serve)`` from an argv tail made by :func:`logger_cli_args`."""
+    record = Path(args[args.index("--record") + 1]) if "--record" in args else None
+    return record, "--serve" in args
+
+
 def free_loopback_port() -> int:
     """A TCP port free on 127.0.0.1 right now (GrpcServerSink cannot report an OS-chosen one)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -84,6 +94,8 @@ def open_sinks(
     port: int | None = None,
 ) -> Sinks:
     """Attach the file and/or server sinks to ``rec``; the blueprint goes into each."""
+    import rerun as rr
+
     sinks: list[Any] = []
     if record is not None:
         record = Path(record)
@@ -110,4 +122,6 @@ def open_sinks(
 
 def new_recording(run_id: str) -> rr.RecordingStream:
     """A recording stream of its own (not the global one), id = the run id."""
+    import rerun as rr
+
     return rr.RecordingStream(APP_ID, recording_id=run_id)

@@ -1,0 +1,139 @@
+"""Start-up and teardown of a networked run (not a test).
+
+Times ``dectrig run SCENARIO --duration 0.001`` (virtual clock) with and without the
+logger, alternating in one invocation, and splits each run into phases from the
+timestamps its processes write when ``DECTRIG_TIMINGS`` names a file
+(``dectrig_net/timings.py``):
+
+- spawn and imports: command start -> the last role (and the logger, with its sinks
+  open) has its setup and is about to connect;
+- handshake: -> the first superstep is answered (zenoh sessions, liveliness, prepare/ready);
+- run: the supervisor's own ``wall_time``;
+- teardown: the rest, up to the command's exit (final reports, the logger finalising its
+  recording, ``ProcessGroup.close``, the launcher's exit).
+
+Also the floor ``python -c "import zenoh, numpy"``. Medians of the repeats; target: total
+<= 2 s with the logger.
+
+    .venv/bin/python bench/bench_startup.py [--repeats 5] [--scenario batch-reactor]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from dectrig_net.launcher import SPAWN_ENV  # noqa: E402
+from dectrig_net.timings import ENV, read  # noqa: E402
+
+PHASES = ["spawn and imports", "handshake", "run", "teardown"]
+
+
+def floor() -> float:
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-c", "import zenoh, numpy"], check=True)
+    return time.monotonic() - t0
+
+
+def one_run(scenario: str, logger: bool, tmp: Path, k: int, spawn: bool) -> dict[str, float]:
+    marks_file = tmp / f"t{k}-{int(logger)}-{int(spawn)}.jsonl"
+    args = ["--record", str(tmp / f"r{k}.rrd")] if logger else ["--no-viz"]
+    cmd = [sys.executable, "-m", "dectrig_net", "run", scenario, "--duration", "0.001",
+           "--json", "--quiet", *args]
+    env = {**os.environ, ENV: str(marks_file), SPAWN_ENV: "1" if spawn else "0"}
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    t_exit = time.monotonic()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr}")
+    summary = json.loads(proc.stdout)
+    if logger:
+        assert summary["recording"]["complete"], summary["recording"]
+    marks: dict[tuple[str, str], list[float]] = {}
+    for m in read(str(marks_file)):
+        marks.setdefault((str(m["who"]), str(m["event"])), []).append(float(m["t"]))  # type: ignore[arg-type]
+
+    def at(who: str, event: str) -> float:
+        return marks[(who, event)][0]
+
+    ready = [t for (who, ev), ts in marks.items() if ev == "setup" and who != "logger"
+             for t in ts]
+    if logger:
+        ready.append(at("logger", "sinks"))
+    t_ready, t_first = max(ready), at("launcher", "first_step")
+    wall = float(summary["wall_time"])
+    out = {
+        "spawn and imports": t_ready - t0,
+        "handshake": t_first - t_ready,
+        "run": wall,
+        "teardown": t_exit - (t_first + wall),
+        "total": t_exit - t0,
+        # details
+        "launcher up": at("launcher", "launch") - t0,
+        "router up": at("launcher", "router") - at("launcher", "launch"),
+        "roles spawned": at("launcher", "spawned") - at("launcher", "router"),
+        "roles' interpreters up": max((t for (w, e), ts in marks.items() if e == "main"
+                                       and w != "run" for t in ts), default=float("nan"))
+        - at("launcher", "spawned"),
+        "close": at("launcher", "closed") - at("launcher", "supervised"),
+        "launcher exit": t_exit - at("launcher", "closed"),
+    }
+    if logger:
+        out["logger's rerun + sinks"] = at("logger", "sinks") - at("logger", "setup")
+        out["logger finalised -> supervised"] = (at("launcher", "supervised")
+                                                 - at("logger", "finalised"))
+    return out
+
+
+MODES = [(spawn, logger) for spawn in (True, False) for logger in (False, True)]
+LABELS = {(True, False): "spawn", (True, True): "spawn+log", (False, False): "fork",
+          (False, True): "fork+log"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="batch-reactor")
+    ap.add_argument("--repeats", type=int, default=5)
+    a = ap.parse_args()
+    runs: dict[tuple[bool, bool], list[dict[str, float]]] = {m: [] for m in MODES}
+    floors: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
+        one_run(a.scenario, True, Path(tmp), -1, False)  # warm the page cache and .pyc files
+        for k in range(a.repeats):
+            floors.append(floor())
+            for spawn, logger in MODES:
+                runs[(spawn, logger)].append(one_run(a.scenario, logger, Path(tmp), k, spawn))
+            print(f"  repeat {k + 1}: total " + ", ".join(
+                f"{LABELS[m]} {runs[m][-1]['total']:.2f} s" for m in MODES), flush=True)
+
+    def med(mode: tuple[bool, bool], key: str) -> float:
+        vals = [r[key] for r in runs[mode] if key in r]
+        return statistics.median(vals) if vals else float("nan")
+
+    print(f"dectrig run {a.scenario} --duration 0.001, median of {a.repeats} "
+          f"(floor: python -c 'import zenoh, numpy' {statistics.median(floors):.3f} s)")
+    print("  spawn: every child a fresh interpreter (DECTRIG_SPAWN=1); fork: forked from the "
+          "launcher (the default)")
+    print(f"  {'phase [s]':<32}" + "".join(f"{LABELS[m]:>11}" for m in MODES))
+    keys = [*PHASES, "total"] + [k for k in runs[(True, True)][0] if k not in (*PHASES, "total")]
+    for key in keys:
+        if key == "launcher up":
+            print("  details:")
+        print(f"  {key:<32}" + "".join(f"{med(m, key):>11.3f}" for m in MODES))
+    total = med((False, True), "total")
+    print(f"  target: total <= 2 s with the logger (default, fork): "
+          f"{'met' if total <= 2.0 else 'NOT met'} ({total:.2f} s)")
+
+
+if __name__ == "__main__":
+    main()
