@@ -45,10 +45,12 @@ def floor() -> float:
     return time.monotonic() - t0
 
 
-def one_run(scenario: str, logger: bool, tmp: Path, k: int, spawn: bool) -> dict[str, float]:
+def one_run(
+    scenario: str, logger: bool, tmp: Path, k: int, spawn: bool, duration: float = 0.001
+) -> dict[str, float]:
     marks_file = tmp / f"t{k}-{int(logger)}-{int(spawn)}.jsonl"
     args = ["--record", str(tmp / f"r{k}.rrd")] if logger else ["--no-viz"]
-    cmd = [sys.executable, "-m", "dectrig_net", "run", scenario, "--duration", "0.001",
+    cmd = [sys.executable, "-m", "dectrig_net", "run", scenario, "--duration", str(duration),
            "--json", "--quiet", *args]
     env = {**os.environ, ENV: str(marks_file), SPAWN_ENV: "1" if spawn else "0"}
     t0 = time.monotonic()

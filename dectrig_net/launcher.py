@@ -94,7 +94,7 @@ class Forked:
         return rc
 
 
-def _forked_child(title: str, env: dict[str, str] | None, stdout_fd: int | None,
+def _forked_child(name: str, title: str, env: dict[str, str] | None, stdout_fd: int | None,
                   target: Callable[[], int | None]) -> None:
     """The life of a forked child: never returns into the launcher's code."""
     code = 1
@@ -123,6 +123,7 @@ def _forked_child(title: str, env: dict[str, str] | None, stdout_fd: int | None,
         traceback.print_exc()
     finally:
         try:
+            mark("exit", name)
             sys.stdout.flush()
             sys.stderr.flush()
         finally:
@@ -161,7 +162,7 @@ class ProcessGroup:
         pid = os.fork()
         if pid == 0:
             mark("setup", name)
-            _forked_child(" ".join(argv), self.env, stdout_fd, target)
+            _forked_child(name, " ".join(argv), self.env, stdout_fd, target)
         proc = Forked(pid)
         self.procs[name] = proc  # type: ignore[assignment]
         return proc

@@ -20,7 +20,9 @@ def mark(event: str, who: str = "") -> None:
     path = os.environ.get(ENV)
     if not path:
         return
-    line = json.dumps({"t": time.monotonic(), "pid": os.getpid(), "who": who, "event": event})
+    cpu = os.times()
+    line = json.dumps({"t": time.monotonic(), "pid": os.getpid(), "who": who, "event": event,
+                       "cpu": cpu.user + cpu.system})
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
     try:
         os.write(fd, (line + "\n").encode())

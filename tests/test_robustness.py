@@ -153,6 +153,7 @@ class Run:
     proc: subprocess.Popen[bytes] = field(init=False)
     folder: Any = field(init=False)
     seen: dict[int, tuple[str, int | None]] = field(default_factory=dict)  # pid -> role, start
+    seen_run_id: str | None = None
 
     def __post_init__(self) -> None:
         self.folder = tempfile.TemporaryDirectory(prefix="dectrig-test-")
@@ -174,10 +175,13 @@ class Run:
         """role -> pid of the run's processes now (and remember them all)."""
         roles = {}
         for pid in descendants(self.proc.pid):
-            role = role_of(cmdline(pid))
+            argv = cmdline(pid)
+            role = role_of(argv)
             if role is not None:
                 roles[role] = pid
                 self.seen.setdefault(pid, (role, start_time(pid)))
+                if "--run-id" in argv:  # kept: a short run may be over when it is asked for
+                    self.seen_run_id = argv[argv.index("--run-id") + 1]
         return roles
 
     def wait_processes(self, names: list[str], timeout: float = 60.0) -> dict[str, int]:
@@ -191,11 +195,10 @@ class Run:
         raise AssertionError(f"processes did not start: {names} vs {self.scan()}")
 
     def run_id(self) -> str:
-        for pid in self.scan().values():
-            argv = cmdline(pid)
-            if "--run-id" in argv:
-                return argv[argv.index("--run-id") + 1]
-        raise AssertionError("no role process with a run id")
+        self.scan()
+        if self.seen_run_id is None:
+            raise AssertionError("no role process with a run id")
+        return self.seen_run_id
 
     def router_endpoint(self) -> str:
         pid = self.scan()["router"]
@@ -609,7 +612,9 @@ def assert_loopback_only(pids: list[int]) -> list[tuple[int, str, str, int]]:
 
 @pytest.mark.timeout(180)
 def test_two_runs_and_foreign_sessions_do_not_interfere() -> None:
-    duration = 4.0
+    # Long enough that both runs still go while the floods and the checks run: start-up
+    # takes well under a second now, so a short first run can be over before the second.
+    duration = 10.0
     with started("batch-reactor", "--no-viz", "--json", "--duration", str(duration),
                  names=ROLES4) as a, started("batch-reactor", "--no-viz", "--json",
                                              "--duration", str(duration), names=ROLES4) as b:
