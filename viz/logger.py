@@ -35,6 +35,7 @@ IDLE_TIMEOUT = 60.0  # a running run that sends nothing for this long is given u
 COMPLETE_WAIT = 10.0  # after ctl/finish: how long to wait for missing reports/observations
 FLUSH_EVERY = 0.2  # wall seconds between send_columns batches (live viewers see this lag)
 FLUSH_ROWS = 50_000  # ... or sooner when this many rows wait
+BATCH_WAIT = 0.03  # wall seconds between batches of messages while the run goes
 CDF_EVERY = 1.0  # wall seconds between redraws of the D(T, t) panel during the run
 
 
@@ -119,7 +120,15 @@ class LoggerNode:
                     f"{sorted(self.reports)}, observations {self.recorder.observations} "
                     f"of {self.expected()}"
                 )
-            msg = self.bus.get(0.05)
+            if self.started and finish_at is None:
+                # Mid-run nothing here is urgent: wake a few dozen times a second and take
+                # all that queued, rather than once per message; every wake-up takes the GIL
+                # from the zenoh thread and a core from the roles, whose supersteps are the
+                # run's wall time.
+                time.sleep(BATCH_WAIT)
+                msg = self.bus.get(0)
+            else:
+                msg = self.bus.get(0.05)
             # Drain everything that is queued before doing slower work.
             while msg is not None:
                 last_msg = time.monotonic()
