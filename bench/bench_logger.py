@@ -6,7 +6,8 @@
    (``transport.decode`` + ``Recorder.add`` + batched ``send_columns``).
 2. Cost in a run: wall time of ``dectrig run SCENARIO --clock virtual`` with
    the logger (recording to a file) over the same run with ``--no-viz``,
-   alternating, median of the repeats. Target: ratio <= 1.3.
+   alternating, median of the repeats. Target: ratio <= 1.10 (issue 9). Also the CPU
+   seconds of all the run's processes, which other load on the machine disturbs less.
 
     .venv/bin/python bench/bench_logger.py [--duration 5] [--repeats 3]
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import signal
 import statistics
 import subprocess
@@ -78,8 +80,16 @@ def throughput(duration: float) -> dict[str, float]:
             "messages_per_s": len(msgs) / dt}
 
 
+def children_cpu() -> float:
+    """CPU seconds of every reaped descendant so far (the launcher reaps its children)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def timed_run(args: list[str], timeout: float = 600.0) -> tuple[float, dict[str, Any]]:
+    """Wall seconds and the summary; the summary gets "_cpu", the run's CPU seconds."""
     cmd = [sys.executable, "-m", "dectrig_net", "run", *args, "--json", "--quiet"]
+    cpu0 = children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
@@ -92,7 +102,9 @@ def timed_run(args: list[str], timeout: float = 600.0) -> tuple[float, dict[str,
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {err}")
-    return wall, json.loads(out)
+    summary = json.loads(out)
+    summary["_cpu"] = children_cpu() - cpu0
+    return wall, summary
 
 
 def main() -> None:
@@ -112,13 +124,16 @@ def main() -> None:
     with_: list[float] = []
     run_without: list[float] = []
     run_with: list[float] = []
+    cpu: dict[bool, list[float]] = {False: [], True: []}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(a.repeats):
             w, s = timed_run([*base, "--no-viz"])
+            cpu[False].append(s["_cpu"])
             without.append(w)
             run_without.append(float(s["wall_time"]))
             w, s = timed_run([*base, "--record", str(Path(tmp) / f"r{k}.rrd")])
             assert s["recording"]["complete"], s["recording"]
+            cpu[True].append(s["_cpu"])
             with_.append(w)
             run_with.append(float(s["wall_time"]))
             print(f"  repeat {k + 1}: command {without[-1]:.2f} s without, {with_[-1]:.2f} s "
@@ -128,7 +143,11 @@ def main() -> None:
     print(f"virtual-time run of {a.scenario}, {a.duration} plant s, median of {a.repeats}:")
     print(f"  whole command: {m0:.2f} s without, {m1:.2f} s with the logger: ratio {m1 / m0:.3f}")
     print(f"  run phase (summary wall_time): {r0:.2f} s / {r1:.2f} s: ratio {r1 / r0:.3f}")
-    print(f"  target <= 1.3: {'met' if m1 / m0 <= 1.3 else 'NOT met'} (whole command)")
+    c0, c1 = statistics.median(cpu[False]), statistics.median(cpu[True])
+    # Less sensitive to other load on the machine than wall time: what the logger costs.
+    print(f"  CPU seconds of all the run's processes: {c0:.2f} s without, {c1:.2f} s with the "
+          f"logger: ratio {c1 / c0:.3f}")
+    print(f"  target <= 1.10: {'met' if m1 / m0 <= 1.10 else 'NOT met'} (whole command)")
 
 
 if __name__ == "__main__":

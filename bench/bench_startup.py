@@ -13,9 +13,12 @@ timestamps its processes write when ``DECTRIG_TIMINGS`` names a file
   recording, ``ProcessGroup.close``, the launcher's exit).
 
 Also the floor ``python -c "import zenoh, numpy"``. Medians of the repeats; target: total
-<= 2 s with the logger.
+<= 2 s with the logger. ``--baseline DIR`` (an export of an older commit, e.g.
+``git archive REV | tar -x -C DIR``) also times that tree's command, totals only, in the
+same rounds: a before/after under the same load.
 
     .venv/bin/python bench/bench_startup.py [--repeats 5] [--scenario batch-reactor]
+        [--baseline DIR]
 """
 
 from __future__ import annotations
@@ -102,11 +105,25 @@ LABELS = {(True, False): "spawn", (True, True): "spawn+log", (False, False): "fo
           (False, True): "fork+log"}
 
 
+def baseline_total(tree: Path, scenario: str, logger: bool, tmp: Path, k: int) -> float:
+    """Wall time of the command run from an older tree (its package shadows ours)."""
+    args = ["--record", str(tmp / f"b{k}.rrd")] if logger else ["--no-viz"]
+    cmd = [sys.executable, "-m", "dectrig_net", "run", scenario, "--duration", "0.001",
+           "--json", "--quiet", *args]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, cwd=tree, capture_output=True, text=True, timeout=120)
+    if proc.returncode != 0:
+        raise RuntimeError(f"baseline {' '.join(cmd)} failed: {proc.stderr}")
+    return time.monotonic() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="batch-reactor")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--baseline", type=Path, default=None)
     a = ap.parse_args()
+    base: dict[bool, list[float]] = {False: [], True: []}
     runs: dict[tuple[bool, bool], list[dict[str, float]]] = {m: [] for m in MODES}
     floors: list[float] = []
     with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
@@ -115,6 +132,10 @@ def main() -> None:
             floors.append(floor())
             for spawn, logger in MODES:
                 runs[(spawn, logger)].append(one_run(a.scenario, logger, Path(tmp), k, spawn))
+            if a.baseline is not None:
+                for logger in (False, True):
+                    base[logger].append(baseline_total(a.baseline, a.scenario, logger,
+                                                       Path(tmp), k))
             print(f"  repeat {k + 1}: total " + ", ".join(
                 f"{LABELS[m]} {runs[m][-1]['total']:.2f} s" for m in MODES), flush=True)
 
@@ -132,6 +153,9 @@ def main() -> None:
         if key == "launcher up":
             print("  details:")
         print(f"  {key:<32}" + "".join(f"{med(m, key):>11.3f}" for m in MODES))
+    if a.baseline is not None:
+        print(f"  baseline {a.baseline}: total {statistics.median(base[False]):.3f} s without, "
+              f"{statistics.median(base[True]):.3f} s with the logger")
     total = med((False, True), "total")
     print(f"  target: total <= 2 s with the logger (default, fork): "
           f"{'met' if total <= 2.0 else 'NOT met'} ({total:.2f} s)")
