@@ -612,9 +612,10 @@ def assert_loopback_only(pids: list[int]) -> list[tuple[int, str, str, int]]:
 
 @pytest.mark.timeout(180)
 def test_two_runs_and_foreign_sessions_do_not_interfere() -> None:
-    # Long enough that both runs still go while the floods and the checks run: start-up
-    # takes well under a second now, so a short first run can be over before the second.
-    duration = 10.0
+    # Long enough that both runs still go while the second starts and the floods and the
+    # checks run: forked roles are ready the moment they show, so the first run's plant
+    # time starts to pass at once (10 s was over too early on a loaded machine).
+    duration = 25.0
     with started("batch-reactor", "--no-viz", "--json", "--duration", str(duration),
                  names=ROLES4) as a, started("batch-reactor", "--no-viz", "--json",
                                              "--duration", str(duration), names=ROLES4) as b:
