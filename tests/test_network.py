@@ -657,3 +657,29 @@ def test_progress_on_a_terminal_and_none_with_quiet_or_json() -> None:
         rc, out, term = _run_on_terminal("batch-reactor", "--duration", "1", flag)
         assert rc == 0 and "plant time" not in term, (flag, term)
     assert json.loads(out)["duration"] == 1.0  # --json: stdout is exactly the JSON
+
+
+@pytest.mark.timeout(240)
+def test_forked_and_spawned_roles_give_the_same_run(tmp_path: Path) -> None:
+    """The launcher forks its roles (they share its Setup) unless DECTRIG_SPAWN=1 makes
+    each a fresh interpreter that loads the scenario itself: the runs are the same, bit for
+    bit, and equal simulate."""
+    from dectrig_net.timings import ENV, read
+
+    runs = {}
+    for spawn in ("0", "1"):
+        marks = tmp_path / f"marks-{spawn}.jsonl"
+        env = {**os.environ, "DECTRIG_SPAWN": spawn, ENV: str(marks)}
+        proc = subprocess.run(
+            cli("run", "batch-reactor", "--duration", "1", "--no-viz", "--json"),
+            capture_output=True, text=True, timeout=180, env=env,
+        )
+        assert proc.returncode == 0, proc.stderr
+        # A fresh interpreter marks "main" before anything else; a forked child never runs it.
+        started = {str(m["who"]) for m in read(str(marks)) if m["event"] == "main"}
+        assert ({"sensor", "plant", "controller", "router"} <= started) == (spawn == "1"), started
+        runs[spawn] = json.loads(proc.stdout)
+    forked, spawned = runs["0"], runs["1"]
+    assert [s["times"] for s in forked["sensors"]] == [s["times"] for s in spawned["sensors"]]
+    assert forked["V_end"] == spawned["V_end"]
+    assert_same_run(forked, simulated("batch-reactor", 1.0), tol=INSTANT_TOL)
