@@ -18,15 +18,13 @@ import zenoh
 
 def body(payload: bytes) -> Any:
     """The JSON body of a sealed payload, by docs/wire.md alone."""
-    ls = payload[0]
-    lk = payload[1 + ls]
-    return json.loads(payload[2 + ls + lk + 8 : -16])
+    ls, lk = payload[1], int.from_bytes(payload[2:4], "big")
+    return json.loads(payload[12 + ls + lk : -16])
 
 
 def sender_and_key(payload: bytes) -> tuple[str, str]:
-    ls = payload[0]
-    lk = payload[1 + ls]
-    return payload[1 : 1 + ls].decode(), payload[2 + ls : 2 + ls + lk].decode()
+    ls, lk = payload[1], int.from_bytes(payload[2:4], "big")
+    return payload[12 : 12 + ls].decode(), payload[12 + ls : 12 + ls + lk].decode()
 
 
 def client(endpoint: str, run_id: str) -> zenoh.Session:
