@@ -1,0 +1,179 @@
+"""``dectrig sweep`` and ``dectrig margin``: option checks, output and exit codes.
+
+The logic is in :mod:`dectrig_net.experiments`; here only what the terminal sees.
+Everything the user gave is checked (and every grid point's scenario built) before the
+first run starts, so bad input exits 2 with one line and nothing run.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from dectrig_net import experiments as ex
+from dectrig_net.cli import fail
+from dectrig_net.scenario import ScenarioError, apply_overrides, load_scenario
+
+MAX_WORKERS = 1024
+
+
+def _base(scenario: str, overrides: list[str] | None) -> Any:
+    try:
+        scn = load_scenario(scenario)
+        return apply_overrides(scn, overrides) if overrides else scn
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+
+
+def _check_extra(module: str, option: str, extra: str) -> None:
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise fail(f"{option} needs the {module} package (pip install 'dectrig-net[{extra}]')")
+
+
+def _progress(enabled: bool) -> Any:
+    if not enabled:
+        return None
+    import time
+
+    state = {"last": 0.0}
+
+    def show(done: int, total: int, elapsed: float, eta: float | None) -> None:
+        now = time.monotonic()
+        if now - state["last"] < 0.2 and done < total:
+            return
+        state["last"] = now
+        rest = "?" if eta is None else f"{eta:.1f} s"
+        sys.stderr.write(f"\r  {done}/{total} runs  elapsed {elapsed:.1f} s  remaining {rest}   ")
+        sys.stderr.flush()
+
+    return show
+
+
+def sweep_command(
+    *,
+    scenario: str,
+    grid: list[str] | None,
+    set_: list[str] | None,
+    duration: float | None,
+    seeds: int,
+    seed_start: int,
+    workers: int | None,
+    cluster: str | None,
+    networked: bool,
+    out: Path | None,
+    as_json: bool,
+    plot: Path | None,
+    resume: Path | None,
+    yes: bool,
+) -> None:
+    try:
+        if workers is not None and not 1 <= workers <= MAX_WORKERS:
+            raise ex.ExperimentError("--workers", f"expected 1..{MAX_WORKERS}, got {workers}")
+        if cluster is not None:
+            ex.check_cluster_address(cluster)
+            _check_extra("distributed", "--cluster", "sweep")
+        if plot is not None:
+            _check_extra("matplotlib", "--plot", "report")
+            if plot.exists() and not plot.is_dir():
+                raise ex.ExperimentError("--plot", f"{str(plot)!r} exists and is not a directory")
+        if resume is not None and out is None:
+            out = resume
+        if out is not None:
+            ex.check_output_path(out)
+        if resume is not None and not resume.is_file():
+            raise ex.ExperimentError("--resume", f"no such file {str(resume)!r}")
+        base = _base(scenario, set_)
+        g = ex.parse_grid(grid or [])
+        if not g.keys:
+            raise ex.ExperimentError("--grid", "empty grid (give at least one --grid KEY=VALUES)")
+        plan = ex.make_plan(
+            base, g, seeds=seeds, seed_start=seed_start, duration=duration,
+            networked=networked, source=scenario, base_overrides=set_ or (),
+        )
+        ex.check_plan(plan, yes=yes)
+        state = ex.resume_state(plan, resume) if resume is not None else ex.SweepState(plan)
+    except ex.ExperimentError as exc:
+        raise fail(str(exc)) from None
+
+    show = _progress(sys.stderr.isatty() and not as_json)
+    nworkers = workers or ex.default_workers()
+    try:
+        ex.drive(state, workers=nworkers, cluster=cluster, out=out, progress=show)
+    except KeyboardInterrupt:
+        if show is not None:
+            sys.stderr.write("\n")
+        done = len(state.rows)
+        if out is not None:
+            raise fail(
+                f"interrupted: {out} holds the {done} of {plan.runs} finished runs, marked "
+                f"partial; finish it with the same options and --resume {out}", 130
+            ) from None
+        raise fail(f"interrupted after {done} of {plan.runs} runs (no -o given: not saved)",
+                   130) from None
+    except ex.ClusterError as exc:
+        raise fail(str(exc), 1) from None
+    if show is not None:
+        sys.stderr.write("\n")
+    rows = state.table()
+    aggs = ex.aggregate(rows, plan.grid.keys)
+    if as_json:
+        sys.stdout.write(json.dumps({
+            "meta": plan.meta(complete=True, done=len(rows)), "rows": rows, "aggregates": aggs,
+        }) + "\n")
+    else:
+        typer.echo(ex.format_aggregates(aggs, plan.grid.keys))
+        if out is not None:
+            typer.echo(f"{len(rows)} rows written to {out}")
+        typer.echo(f"reproduce a row: {ex.simulate_command(plan, rows[0])}")
+    if plot is not None:
+        from viz.sweep_plot import plot_sweep
+
+        for path in plot_sweep(rows, aggs, plan.grid.keys, plot):
+            typer.echo(str(path), err=as_json)
+
+
+def margin_command(
+    *,
+    scenario: str,
+    key: str,
+    lo: float,
+    hi: float,
+    set_: list[str] | None,
+    duration: float | None,
+    seeds: int,
+    seed_start: int,
+    eps: float,
+    tol: float,
+    scan: int,
+    workers: int | None,
+    as_json: bool,
+) -> None:
+    try:
+        if not (0 < eps < 1):
+            raise ex.ExperimentError("--eps", f"expected a number in (0, 1), got {eps}")
+        if not 2 <= scan <= 100:
+            raise ex.ExperimentError("--scan", f"expected 2..100, got {scan}")
+        if key in ex._FORBIDDEN_KEYS:
+            why = ex._FORBIDDEN_KEYS[key]
+            raise ex.ExperimentError("--key", f"{key} cannot be bisected ({why})")
+        if not (lo < hi):
+            raise ex.ExperimentError("--lo/--hi", f"expected lo < hi, got {lo}, {hi}")
+        if not (tol > 0):
+            raise ex.ExperimentError("--tol", f"expected a number > 0, got {tol}")
+        base = _base(scenario, set_)
+        plan = ex.make_plan(base, ex.Grid(), seeds=seeds, seed_start=seed_start,
+                            duration=duration)
+        res = ex.margin(plan.job, key, lo, hi, seeds=plan.seeds, tol=tol, eps=eps,
+                        workers=min(workers or ex.default_workers(), seeds), scan=scan)
+    except ex.ExperimentError as exc:
+        raise fail(str(exc)) from None
+    if as_json:
+        sys.stdout.write(json.dumps(res.to_dict()) + "\n")
+    else:
+        typer.echo(ex.format_margin(res))
