@@ -649,7 +649,7 @@ def _execute_dask(
     from distributed import Client, as_completed
 
     try:
-        client = Client(address, timeout="10s", set_as_default=False)
+        client = Client(address, timeout="10s")
     except (OSError, TimeoutError) as exc:
         raise ClusterError(f"--cluster {address}: cannot connect ({exc})") from None
     with client:
