@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Create .venv (if missing) and install the package with its test and report extras.
+# Create .venv (if missing) and install the package with its test, report and sweep extras.
 # Sourced by demo.sh and test.sh; needs only python3.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -7,5 +7,5 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip >/dev/null 2>&1 || true
-.venv/bin/python -m pip install --quiet -e '.[test,report]' 2>&1 | grep -v "^WARNING: Location" || true
+.venv/bin/python -m pip install --quiet -e '.[test,report,sweep]' 2>&1 | grep -v "^WARNING: Location" || true
 .venv/bin/python -c "import dectrig_net, zenoh, rerun" # fail loudly if the install did not take

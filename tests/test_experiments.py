@@ -401,10 +401,9 @@ def test_margin_below_converges_above_does_not() -> None:
     lo, hi = res["margin"], res["first_failure"]
     assert 0 < lo < hi < 0.2 and hi - lo <= 0.002 and res["warnings"] == []
 
-    def converges(v: float) -> bool:
-        s = json.loads(dectrig("simulate", "batch-reactor", "--set", f"{key}={v!r}",
-                               "--duration", "5", "--json", check=True).stdout)
-        return s["V_end"] <= 1e-6 * s["V0"] and s["stopped"] is None
+    def converges(v: float) -> bool:  # a fresh run, not the bisection's cached probe
+        r = dn.simulate("batch-reactor", overrides={key: v}, duration=5.0)
+        return r.V_end <= 1e-6 * r.V0 and r.stopped is None
 
     assert converges(lo) and converges(lo - 0.001)
     assert not converges(hi) and not converges(hi + 0.001)
