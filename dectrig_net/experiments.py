@@ -326,7 +326,10 @@ def check_plan(plan: Plan, *, limit: int = RUN_LIMIT, yes: bool = False) -> None
     for key, vals in zip(plan.grid.keys, plan.grid.values, strict=True):
         for v in vals:
             _checked(plan.job, (f"{key}={toml_literal(v)}",), f"--grid {key}={toml_literal(v)}")
-    for point in plan.grid.points() if len(plan.grid.keys) > 1 else []:
+    # Then every combination (two keys may clash, e.g. a jitter's low and high), unless
+    # there are so many that checking would take longer than the user asked to wait for.
+    combos = plan.grid.points() if 1 < len(plan.grid.keys) and plan.grid.size <= limit else []
+    for point in combos:
         ov = plan.grid.overrides(point)
         scn = _checked(plan.job, ov, "--grid point " + " ".join(ov))
         try:

@@ -118,6 +118,9 @@ def sweep_command(
                    130) from None
     except ex.ClusterError as exc:
         raise fail(str(exc), 1) from None
+    except Exception as exc:  # a run that crashed: say which, keep what finished
+        kept = f"; {out} holds the finished runs, marked partial" if out is not None else ""
+        raise fail(f"a run failed: {type(exc).__name__}: {exc}{kept}", 1) from None
     if show is not None:
         sys.stderr.write("\n")
     rows = state.table()

@@ -532,3 +532,49 @@ def test_readme_api_example_makes_its_figure(tmp_path: Path) -> None:
     for png in pngs:
         data = png.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+
+
+@pytest.mark.timeout(300)
+def test_terminal_progress_and_plots(tmp_path: Path) -> None:
+    """On a terminal the sweep shows its progress; --plot writes PNGs; -o .parquet."""
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("pyarrow")
+    import pty
+
+    master, slave = pty.openpty()
+    out = tmp_path / "t.parquet"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dectrig_net", "sweep", "batch-reactor", "--grid",
+         "network.sensor_to_controller.latency=0,0.01", "--grid", TRIGGERS, "--seeds", "2",
+         "--set", LOSS, "--duration", "0.3", "--workers", "2", "-o", str(out),
+         "--plot", str(tmp_path / "figs")],
+        stdout=subprocess.PIPE, stderr=slave, text=True,
+    )
+    os.close(slave)
+    seen = b""
+    try:
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # EIO: the child closed its end
+                break
+            if not chunk:
+                break
+            seen += chunk
+        stdout, _ = proc.communicate(timeout=200)
+    finally:
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, seen.decode(errors="replace")
+    assert b"8/8 runs" in seen and b"elapsed" in seen and b"remaining" in seen
+    meta, rows = ex.read_table(out)
+    assert meta["complete"] and len(rows) == 8
+    figs = sorted((tmp_path / "figs").glob("*.png"))
+    names = {f.name for f in figs}
+    assert "intervals.png" in names
+    assert "tx_total_vs_network.sensor_to_controller.latency.png" in names
+    for f in figs:
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "reproduce a row: dectrig simulate batch-reactor" in stdout
