@@ -96,22 +96,6 @@ def simulate(
     return res
 
 
-def _grid(grid: dict[str, Any] | None) -> ex.Grid:
-    items = []
-    for key, values in (grid or {}).items():
-        if isinstance(values, str):
-            items.append((key, tuple(ex.parse_values(values, f"grid {key}"))))
-        else:
-            vals = tuple(v.item() if isinstance(v, np.generic) else v for v in values)
-            if not vals:
-                raise ex.ExperimentError(f"grid {key}", "empty value list")
-            items.append((key, vals))
-    for key, _ in items:
-        if key in ex._FORBIDDEN_KEYS:
-            raise ex.ExperimentError(f"grid {key}", f"not a grid key ({ex._FORBIDDEN_KEYS[key]})")
-    return ex.Grid(tuple(k for k, _ in items), tuple(v for _, v in items))
-
-
 def sweep(
     scenario: Scenario | str,
     grid: dict[str, Any] | None = None,
@@ -131,7 +115,7 @@ def sweep(
     DataFrame when pandas is installed (and not ``as_list``), else a list of dicts."""
     base = override(scenario, overrides or {})
     plan = ex.make_plan(
-        base, _grid(grid), seeds=seeds, seed_start=seed_start, duration=duration,
+        base, ex.grid_from_mapping(grid), seeds=seeds, seed_start=seed_start, duration=duration,
         networked=networked, source=base.name,
     )
     ex.check_plan(plan, yes=yes)

@@ -23,6 +23,7 @@ Every row is reproduced by ``dectrig simulate SCENARIO --set K=V ... --seed S --
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import io
 import itertools
@@ -52,7 +53,7 @@ MAX_GRID_VALUES = 1_000_000
 HIST_EDGES = np.logspace(-6, 1, 71)
 TABLE_FORMAT = "dectrig-sweep/1"
 KEY_COLUMNS = ("point",)
-_FORBIDDEN_KEYS = {"run.seed": "use --seeds/--seed-start", "run.duration": "use --duration"}
+RESERVED_KEYS = {"run.seed": "use --seeds/--seed-start", "run.duration": "use --duration"}
 
 
 class ExperimentError(ValueError):
@@ -163,13 +164,28 @@ def parse_grid(items: Sequence[str]) -> Grid:
                 "--grid",
                 f"expected KEY=VALUES with a dotted KEY (e.g. run.trigger=a,b), got {item!r}",
             )
-        if key in _FORBIDDEN_KEYS:
-            raise ExperimentError(f"--grid {key}", f"not a grid key ({_FORBIDDEN_KEYS[key]})")
+        if key in RESERVED_KEYS:
+            raise ExperimentError(f"--grid {key}", f"not a grid key ({RESERVED_KEYS[key]})")
         if key in keys:
             raise ExperimentError(f"--grid {key}", "given twice (one --grid per key)")
         keys.append(key)
         values.append(tuple(parse_values(raw, f"--grid {key}")))
     return Grid(tuple(keys), tuple(values))
+
+
+def grid_from_mapping(grid: dict[str, Any] | None) -> Grid:
+    """The Python API's grid: ``{key: [values]}`` or ``{key: "lin:A:B:N"}``."""
+    items = []
+    for key, vals in (grid or {}).items():
+        if key in RESERVED_KEYS:
+            raise ExperimentError(f"grid {key}", f"not a grid key ({RESERVED_KEYS[key]})")
+        if isinstance(vals, str):
+            vals = parse_values(vals, f"grid {key}")
+        vals = tuple(v.item() if isinstance(v, np.generic) else v for v in vals)
+        if not vals:
+            raise ExperimentError(f"grid {key}", "empty value list")
+        items.append((key, vals))
+    return Grid(tuple(k for k, _ in items), tuple(v for _, v in items))
 
 
 def toml_literal(value: Any) -> str:
@@ -220,7 +236,7 @@ class Job:
     duration: float
     networked: bool = False
 
-    @property
+    @functools.cached_property
     def key(self) -> str:
         return hashlib.sha256(
             f"{to_toml(self.base)}\n{self.duration!r}\n{self.networked}".encode()

@@ -162,8 +162,8 @@ def margin_command(
             raise ex.ExperimentError("--eps", f"expected a number in (0, 1), got {eps}")
         if not 2 <= scan <= 100:
             raise ex.ExperimentError("--scan", f"expected 2..100, got {scan}")
-        if key in ex._FORBIDDEN_KEYS:
-            why = ex._FORBIDDEN_KEYS[key]
+        if key in ex.RESERVED_KEYS:
+            why = ex.RESERVED_KEYS[key]
             raise ex.ExperimentError("--key", f"{key} cannot be bisected ({why})")
         if not (lo < hi):
             raise ex.ExperimentError("--lo/--hi", f"expected lo < hi, got {lo}, {hi}")

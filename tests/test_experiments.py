@@ -578,3 +578,12 @@ def test_terminal_progress_and_plots(tmp_path: Path) -> None:
     for f in figs:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "reproduce a row: dectrig simulate batch-reactor" in stdout
+
+
+def test_api_grid_mapping() -> None:
+    g = ex.grid_from_mapping({"a.b": np.array([1.0, 2.0]), "c": "lin:0:1:3"})
+    assert g.values == ((1.0, 2.0), (0.0, 0.5, 1.0)) and type(g.values[0][0]) is float
+    for bad, needle in [({"a": []}, "empty"), ({"run.seed": [1]}, "--seeds"),
+                        ({"a": "lin:0:1"}, "malformed")]:
+        with pytest.raises(ex.ExperimentError, match=needle):
+            ex.grid_from_mapping(bad)
