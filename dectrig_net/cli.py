@@ -462,8 +462,8 @@ GridOpt = Annotated[
     list[str] | None,
     typer.Option(
         "--grid",
-        help="KEY=VALUES: a --set key and comma-separated TOML values, or lin:A:B:N / "
-        "log:A:B:N; repeat for a full factorial grid.",
+        help="KEY=VALUES: a --set key and comma-separated TOML values, or lin:LO:HI:N / "
+        "log:LO:HI:N; repeat for a full factorial grid.",
     ),
 ]
 
