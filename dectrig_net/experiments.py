@@ -46,6 +46,7 @@ import numpy as np
 from dectrig_net.scenario import Scenario, ScenarioError, apply_overrides, to_toml
 
 RUN_LIMIT = 10_000  # runs (grid points x seeds) allowed without --yes
+COMBINATIONS_CHECKED = 1_000  # grids up to this many points have each point built up front
 CONVERGED_EPS = 1e-6  # "converged": V(end) <= eps V(0); t_below: first time V < eps V(0)
 MAX_GRID_VALUES = 1_000_000
 # Inter-transmission time histogram of every row: 10 bins per decade from 1 us to 10 s
@@ -62,6 +63,9 @@ class ExperimentError(ValueError):
     def __init__(self, where: str, message: str) -> None:
         text = f"{where}: {message}" if where else message
         super().__init__(" ".join(text.split()))
+
+    def __reduce__(self) -> tuple[Any, ...]:  # raised in pool workers: must unpickle
+        return (ExperimentError, ("", str(self)))
 
 
 class ClusterError(RuntimeError):
@@ -84,9 +88,13 @@ class Grid:
     def size(self) -> int:
         return math.prod(len(v) for v in self.values) if self.keys else 1
 
-    def points(self) -> list[tuple[Any, ...]]:
+    def points(self) -> tuple[tuple[Any, ...], ...]:
         """Every point in a fixed order (the last key varies fastest)."""
-        return list(itertools.product(*self.values))
+        return self._points
+
+    @functools.cached_property
+    def _points(self) -> tuple[tuple[Any, ...], ...]:  # built once: rows look points up
+        return tuple(itertools.product(*self.values))
 
     def overrides(self, point: Sequence[Any]) -> tuple[str, ...]:
         """The point as ``--set`` strings."""
@@ -342,9 +350,11 @@ def check_plan(plan: Plan, *, limit: int = RUN_LIMIT, yes: bool = False) -> None
     for key, vals in zip(plan.grid.keys, plan.grid.values, strict=True):
         for v in vals:
             _checked(plan.job, (f"{key}={toml_literal(v)}",), f"--grid {key}={toml_literal(v)}")
-    # Then every combination (two keys may clash, e.g. a jitter's low and high), unless
-    # there are so many that checking would take longer than the user asked to wait for.
-    combos = plan.grid.points() if 1 < len(plan.grid.keys) and plan.grid.size <= limit else []
+    # Then every combination (two keys may clash, e.g. a jitter's low and high), while that
+    # takes a second or two; a bigger grid's clash stops the sweep when the point comes up
+    # (exit 1, naming the point, the finished rows kept).
+    small = plan.grid.size <= COMBINATIONS_CHECKED
+    combos = plan.grid.points() if 1 < len(plan.grid.keys) and small else ()
     for point in combos:
         ov = plan.grid.overrides(point)
         scn = _checked(plan.job, ov, "--grid point " + " ".join(ov))
@@ -395,7 +405,10 @@ def _setup_for(job: Job, overrides: tuple[str, ...], seed: int) -> Any:
     if setup is None:
         if len(_SETUP_CACHE) > 256:
             _SETUP_CACHE.clear()
-        setup = prepare(apply_overrides(job.base, overrides), duration=job.duration)
+        try:
+            setup = prepare(apply_overrides(job.base, overrides), duration=job.duration)
+        except ScenarioError as exc:
+            raise ExperimentError("grid point " + " ".join(overrides), str(exc)) from None
         _SETUP_CACHE[key] = setup
     return replace(setup, seed=seed)
 

@@ -75,7 +75,7 @@ def test_malformed_value_lists(text: str) -> None:
 def test_grid_options() -> None:
     g = ex.parse_grid(["a.b=1,2", "c.d=x,y,z"])
     assert g.keys == ("a.b", "c.d") and g.size == 6
-    assert g.points()[:4] == [(1, "x"), (1, "y"), (1, "z"), (2, "x")]  # last key fastest
+    assert g.points()[:4] == ((1, "x"), (1, "y"), (1, "z"), (2, "x"))  # last key fastest
     assert g.overrides((1, "x")) == ("a.b=1", 'c.d="x"')
     for bad, needle in [
         (["a.b=1", "a.b=2"], "given twice"),
@@ -587,3 +587,31 @@ def test_api_grid_mapping() -> None:
                         ({"a": "lin:0:1"}, "malformed")]:
         with pytest.raises(ex.ExperimentError, match=needle):
             ex.grid_from_mapping(bad)
+
+
+JITTER = 'network.sensor_to_controller.jitter={ dist = "uniform", low = 0.0, high = 0.001 }'
+CLASH = ["--grid", "network.sensor_to_controller.jitter.low=0,0.0005",
+         "--grid", "network.sensor_to_controller.jitter.high=0.001,0.0002"]
+
+
+def test_points_that_clash_are_refused_up_front(tmp_path: Path) -> None:
+    # Each value alone is valid with the base jitter; low 0.0005 with high 0.0002 is not.
+    proc = dectrig("sweep", "batch-reactor", "--set", JITTER, *CLASH, "-o",
+                   str(tmp_path / "t.csv"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "--grid point" in proc.stderr and "jitter.low=0.0005" in proc.stderr
+    assert not (tmp_path / "t.csv").exists()
+
+
+def test_a_clash_found_while_running_names_the_point() -> None:
+    import pickle
+
+    base = apply_overrides(load_scenario("batch-reactor"), [JITTER])
+    job = ex.Job(base, 0.2)
+    bad = ("network.sensor_to_controller.jitter.low=0.0005",
+           "network.sensor_to_controller.jitter.high=0.0002")
+    with pytest.raises(ex.ExperimentError) as err:
+        ex.run_task(job, ex.Task(3, 0, bad))
+    assert "grid point" in str(err.value) and "jitter.high=0.0002" in str(err.value)
+    again = pickle.loads(pickle.dumps(err.value))  # as it comes back from a pool worker
+    assert str(again) == str(err.value)
