@@ -615,3 +615,14 @@ def test_a_clash_found_while_running_names_the_point() -> None:
     assert "grid point" in str(err.value) and "jitter.high=0.0002" in str(err.value)
     again = pickle.loads(pickle.dumps(err.value))  # as it comes back from a pool worker
     assert str(again) == str(err.value)
+
+
+def test_the_table_does_not_depend_on_completion_order() -> None:
+    base = apply_overrides(load_scenario("batch-reactor"), [LOSS])
+    plan = ex.make_plan(base, ex.parse_grid([TRIGGERS]), seeds=3, duration=0.2)
+    forward, backward = ex.SweepState(plan), ex.SweepState(plan)
+    ex.execute(plan.job, plan.tasks(), forward.add)
+    ex.execute(plan.job, plan.tasks()[::-1], backward.add)
+    assert stable(forward.table()) == stable(backward.table())
+    assert [(r["point"], r["seed"]) for r in forward.table()] == [
+        (p, s) for p in range(2) for s in range(3)]
