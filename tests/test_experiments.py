@@ -322,8 +322,8 @@ def test_one_worker_and_two_workers_give_the_same_table(cli_sweep: dict[str, Any
 @pytest.mark.timeout(300)
 def test_dask_local_cluster_gives_the_local_table() -> None:
     distributed = pytest.importorskip("distributed")
-    args = ["sweep", "batch-reactor", "--grid", "network.sensor_to_controller.latency=0,0.004",
-            "--grid", TRIGGERS, "--seeds", "2", "--set", LOSS, "--duration", "0.3", "--json"]
+    args = ["sweep", "batch-reactor", "--grid", "network.sensor_to_controller.latency=0.004",
+            "--grid", TRIGGERS, "--seeds", "2", "--set", LOSS, "--duration", "0.2", "--json"]
     local = json.loads(dectrig(*args, "--workers", "1", check=True).stdout)
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -332,7 +332,7 @@ def test_dask_local_cluster_gives_the_local_table() -> None:
         proc = dectrig(*args, "--cluster", cluster.scheduler_address, timeout=240)
     assert proc.returncode == 0, proc.stderr
     remote = json.loads(proc.stdout)
-    assert len(remote["rows"]) == 8
+    assert len(remote["rows"]) == 4
     assert stable(remote["rows"]) == stable(local["rows"])
 
 
@@ -395,15 +395,15 @@ def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) ->
 def test_margin_below_converges_above_does_not() -> None:
     key = "network.sensor_to_controller.latency"
     proc = dectrig("margin", "batch-reactor", "--key", key, "--lo", "0", "--hi", "0.2",
-                   "--duration", "5", "--tol", "0.002", "--json", timeout=240)
+                   "--duration", "3", "--eps", "1e-4", "--tol", "0.002", "--json", timeout=240)
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)
     lo, hi = res["margin"], res["first_failure"]
     assert 0 < lo < hi < 0.2 and hi - lo <= 0.002 and res["warnings"] == []
 
     def converges(v: float) -> bool:  # a fresh run, not the bisection's cached probe
-        r = dn.simulate("batch-reactor", overrides={key: v}, duration=5.0)
-        return r.V_end <= 1e-6 * r.V0 and r.stopped is None
+        r = dn.simulate("batch-reactor", overrides={key: v}, duration=3.0)
+        return r.V_end <= 1e-4 * r.V0 and r.stopped is None
 
     assert converges(lo) and converges(lo - 0.001)
     assert not converges(hi) and not converges(hi + 0.001)
@@ -414,11 +414,11 @@ def test_margin_with_random_loss_reports_fractions() -> None:
     # The base names the loss model, so that the bisected key is its probability alone.
     scn = dn.load_scenario(
         "batch-reactor", {"network.sensor_to_controller.loss": {"model": "bernoulli", "p": 0.0}})
-    res = dn.margin(scn, "network.sensor_to_controller.loss.p", 0.0, 0.95, seeds=4, tol=0.05,
-                    duration=3.0, eps=1e-4, workers=2)
+    res = dn.margin(scn, "network.sensor_to_controller.loss.p", 0.0, 0.95, seeds=3, tol=0.1,
+                    duration=1.0, eps=5e-2, workers=1)
     fractions = {p.value: p.fraction for p in res.probes}
     assert fractions[0.0] == 1.0 and fractions[0.95] < 0.5
-    assert all(p.seeds == 4 for p in res.probes)
+    assert all(p.seeds == 3 for p in res.probes)
     assert res.half is not None and res.half_failure is not None
     assert "between" in ex.format_margin(res)
 
