@@ -2,7 +2,9 @@
 
 The Python API (``import dectrig_net as dn``: ``dn.load_scenario``, ``dn.override``,
 ``dn.design``, ``dn.simulate``, ``dn.sweep``, ``dn.margin``) lives in
-:mod:`dectrig_net.api` and is imported on first use, so that the role processes, which
+:mod:`dectrig_net.api`, python-control systems (``dn.from_statespace``,
+``dn.statespace_to_toml``, ``dn.to_statespace``) in :mod:`dectrig_net.pycontrol`; both
+are imported on first use, so that the role processes, which
 import this package, do not pay for numpy, scipy or pandas at start-up.
 """
 
@@ -18,6 +20,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 _API = ("load_scenario", "override", "design", "simulate", "sweep", "aggregate", "margin",
         "Result")
+# python-control systems as scenarios and back (needs the 'control' extra)
+_PYCONTROL = ("from_statespace", "statespace_to_toml", "to_statespace")
 
 
 def __getattr__(name: str) -> _Any:
@@ -25,6 +29,10 @@ def __getattr__(name: str) -> _Any:
         from dectrig_net import api
 
         return getattr(api, name)
+    if name in _PYCONTROL:
+        from dectrig_net import pycontrol
+
+        return getattr(pycontrol, name)
     if name == "__version__":
         from importlib.metadata import PackageNotFoundError, version
 
@@ -36,7 +44,7 @@ def __getattr__(name: str) -> _Any:
 
 
 def __dir__() -> list[str]:
-    return sorted([*globals(), *_API, "__version__"])
+    return sorted([*globals(), *_API, *_PYCONTROL, "__version__"])
 
 
 class _CallableModule(_types.ModuleType):
