@@ -44,6 +44,9 @@ from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
 from dectrig_net.wire import DONE_KEY, done_to_wire, envelope_to_wire, grant_key, net_key
 
+OBS_BATCH = 256  # observations per telemetry message at most
+OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
+
 
 def destinations(setup: Setup, name: str) -> list[str]:
     sensors = [sensor_name(i) for i in range(1, setup.n + 1)]
@@ -71,6 +74,10 @@ class RoleNode:
         self.admission = Admission(name)
         self.lock = threading.Condition()
         self.obs_sent = 0
+        # Observations go to the logger in batches: one message per step would cost more
+        # than the step itself. None: no logger in this run, so nothing is sent at all.
+        self.obs: list[dict[str, Any]] | None = []
+        self.obs_flushed = time.monotonic()
         # link -> its measured wall latencies (real time), in bounded memory
         self.transport: dict[str, DelayHistogram] = {}
         # Real time only, in wall seconds: ideal trigger instant -> the send really done
@@ -155,7 +162,12 @@ class RoleNode:
             if o is None:
                 return
             if kind == "prepare":
-                if self._ready(bool(o.get("logger"))):
+                with_logger = bool(o.get("logger"))
+                self.obs = [] if with_logger else None
+                if not with_logger and self.name == "plant":
+                    # Telemetry only feeds the logger: the plant need not compute it.
+                    self.runner.role.rate = 0.0  # type: ignore[attr-defined]
+                if self._ready(with_logger):
                     self.bus.publish(
                         "ctl/ready", {"role": self.name, "scenario": self.setup.fingerprint}
                     )
@@ -230,15 +242,21 @@ class RoleNode:
             self._telemetry(obs)
             self.bus.publish(DONE_KEY, done_to_wire(done))
 
-    def _telemetry(self, obs: list[Out]) -> None:
-        if obs:
-            self.obs_sent += len(obs)
-            self.bus.publish(f"telemetry/{self.name}", {"obs": [o.body for o in obs]})
+    def _telemetry(self, obs: list[Out], flush: bool = False) -> None:
+        if self.obs is None:
+            return
+        self.obs.extend(o.body for o in obs)
+        if self.obs and (flush or len(self.obs) >= OBS_BATCH
+                         or time.monotonic() - self.obs_flushed > OBS_EVERY):
+            self.obs_sent += len(self.obs)
+            self.bus.publish(f"telemetry/{self.name}", {"obs": self.obs})
+            self.obs = []
+            self.obs_flushed = time.monotonic()
 
     def _finish(self, t_end: float) -> None:
         if self.done.is_set():
             return
-        self._telemetry(self.runner.role.finish(t_end))
+        self._telemetry(self.runner.role.finish(t_end), flush=True)
         rep = runner_report(self.runner)
         rep["malformed"] = self.refused
         rep["obs_sent"] = self.obs_sent
@@ -322,6 +340,7 @@ class RoleNode:
                         {"t": now,
                          "tx": int(getattr(self.runner.role, "transmission_count", 0))},
                     )
+                self._telemetry([])  # a batch waiting too long goes out
                 self.lock.wait(max(0.0, min((min(due, duration) - now) / speed, 0.05)))
         self._linger()
 
