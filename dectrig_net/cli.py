@@ -16,6 +16,7 @@ from typing import Annotated, Any
 import typer
 
 from dectrig_net.certs import certs_app
+from dectrig_net.faults import DEFAULT_LEASE
 from dectrig_net.scenario import ScenarioError, describe_builtins, load_scenario, to_toml
 
 app = typer.Typer(
@@ -66,7 +67,6 @@ DirectOpt = Annotated[
         "processes on one host; `dectrig run` uses it.",
     ),
 ]
-DEFAULT_LEASE = 10.0  # zenoh's own default; kept here so that --help needs no zenoh import
 
 
 def _check_fault_options(lease: float, on_fault: str = "stop") -> None:
