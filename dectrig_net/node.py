@@ -25,7 +25,7 @@ import math
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from dectrig_net.console import say
@@ -49,6 +49,7 @@ from dectrig_net.roles import (
     s2c_link,
     sensor_name,
 )
+from dectrig_net.segments import Segment
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import (
     MAX_PAYLOAD,
@@ -128,6 +129,21 @@ def install_signal_handlers() -> None:
 
 def _inf(x: float | None) -> float:
     return math.inf if x is None else float(x)
+
+
+def _segment_to_wire(env: Envelope) -> Envelope:
+    """Roles pass Segment objects; on the wire a segment travels as Segment.to_wire()."""
+    seg = env.body.get("segment")
+    if not isinstance(seg, Segment):
+        return env
+    return replace(env, body={**env.body, "segment": seg.to_wire()})
+
+
+def _segment_from_wire(env: Envelope) -> Envelope:
+    """The inverse at reception (a bad segment raises ValueError, TypeError or KeyError)."""
+    if env.kind != "segment":
+        return env
+    return replace(env, body={**env.body, "segment": Segment.from_wire(env.body["segment"])})
 
 
 def done_to_wire(d: Done) -> dict[str, Any]:
@@ -222,7 +238,7 @@ class RoleNode:
         try:
             if o is None:
                 raise ValueError("foreign or undecodable")
-            env = Envelope.from_wire(o)
+            env = _segment_from_wire(Envelope.from_wire(o))
             if env.dst != self.name or not _allowed(env.src, env.dst, env.kind):
                 raise ValueError("misaddressed")
             if not (0.0 <= env.sent <= env.deliver) or env.seq < 0:
@@ -266,7 +282,7 @@ class RoleNode:
 
     def _publish(self, sent: list[Envelope], obs: list[Out]) -> None:
         for env in sent:
-            self.bus.publish(f"net/{env.dst}", {**env.to_wire(), "k": self.key})
+            self.bus.publish(f"net/{env.dst}", {**_segment_to_wire(env).to_wire(), "k": self.key})
         if obs:
             self.obs_sent += len(obs)
             self.bus.publish(

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from dectrig_net.links import Link
+from dectrig_net.segments import Segment
 
 SCHEMA_VERSION = 1
 NETWORK_KINDS = ("segment", "tx", "u", "params")
@@ -131,7 +132,7 @@ def validate_body(env: Envelope) -> None:
         if not finite(b.get("V_s")):
             raise ValueError("bad parameters")
     elif env.kind == "segment":
-        if not isinstance(b.get("coeffs"), str):
+        if not isinstance(b.get("segment"), Segment):
             raise ValueError("bad segment")
 
 

@@ -191,7 +191,9 @@ class PlantLogic:
         out = []
         for i in range(self.n):
             seg = self.seg if self.full else self.seg.component(i)
-            out.append(Out("segment", f"sensor/{i + 1}", seg.to_wire()))
+            # The Segment itself: in-process nothing is encoded; the network layer
+            # converts it to its wire form at the socket (Segment.to_wire/from_wire).
+            out.append(Out("segment", f"sensor/{i + 1}", {"segment": seg}))
         return out
 
 

@@ -73,7 +73,7 @@ class SensorLogic:
         self.now = t
         for env in inbox:
             if env.kind == "segment":
-                self.seg = Segment.from_wire(env.body)
+                self.seg = env.body["segment"]
             elif env.kind == "params":
                 self.w = float(env.body["w"][self.index - 1])
                 self.T = float(env.body["T"][self.index - 1])
