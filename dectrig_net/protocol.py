@@ -169,32 +169,42 @@ class RoleRunner:
         self.inbox.append(env)
 
     def pending_min(self) -> float:
-        return min((e.deliver for e in self.inbox), default=math.inf)
+        inbox = self.inbox
+        return min([e.deliver for e in inbox]) if inbox else math.inf
 
     def step(self, t: float, step_no: int = 0) -> tuple[list[Envelope], list[Out], Done]:
-        due = sorted((e for e in self.inbox if e.deliver <= t), key=Envelope.order_key)
-        self.inbox = [e for e in self.inbox if e.deliver > t]
-        valid = []
-        for env in due:
-            try:
-                validate_body(env)
-                valid.append(env)
-            except ValueError:
-                self.rejected += 1
-        outs = self.role.step(t, valid)
-        sent, obs = self.route(t, outs)
+        # Written for speed (``simulate`` runs this a few times per transmission): the
+        # common cases, an empty inbox and one message, skip the sorting and copying.
+        inbox = self.inbox
+        valid: list[Envelope] = []
+        if inbox:
+            due = [e for e in inbox if e.deliver <= t]
+            self.inbox = [] if len(due) == len(inbox) else [e for e in inbox if e.deliver > t]
+            if len(due) > 1:
+                due.sort(key=Envelope.order_key)
+            for env in due:
+                try:
+                    validate_body(env)
+                    valid.append(env)
+                except ValueError:
+                    self.rejected += 1
+        role = self.role
+        outs = role.step(t, valid)
+        sent, obs = self.route(t, outs) if outs else ([], [])
         summary: dict[str, tuple[int, float]] = {}
         for env in sent:
-            count, first = summary.get(env.dst, (0, math.inf))
-            summary[env.dst] = (count + 1, min(first, env.deliver))
+            prev = summary.get(env.dst)
+            summary[env.dst] = (
+                (1, env.deliver) if prev is None else (prev[0] + 1, min(prev[1], env.deliver))
+            )
         done = Done(
-            self.name,
+            role.name,
             step_no,
-            self.role.next_time(),
+            role.next_time(),
             self.pending_min(),
             summary,
-            self.role.halted(),
-            int(getattr(self.role, "transmission_count", 0)),
+            role.halted(),
+            int(getattr(role, "transmission_count", 0)),
         )
         return sent, obs, done
 
@@ -202,18 +212,20 @@ class RoleRunner:
         """Pass network messages through their links; observations go aside."""
         sent: list[Envelope] = []
         obs: list[Out] = []
+        name, links, seqs = self.role.name, self.links, self._seq
         for o in outs:
             if o.kind == "obs":
                 obs.append(o)
                 continue
-            link = self.links.get(o.dst)
+            dst = o.dst
+            link = links.get(dst)
             deliver = t if link is None else link.transmit(t)
             if deliver is None:
                 obs.append(Out("obs", "", {"kind": "drop", "link": link.name, "t": t}))  # type: ignore[union-attr]
                 continue
-            seq = self._seq.get(o.dst, 0)
-            self._seq[o.dst] = seq + 1
-            sent.append(Envelope(o.kind, self.name, o.dst, seq, t, deliver, o.body))
+            seq = seqs.get(dst, 0)
+            seqs[dst] = seq + 1
+            sent.append(Envelope(o.kind, name, dst, seq, t, deliver, o.body))
             if link is not None:
                 obs.append(
                     Out(
@@ -263,8 +275,9 @@ class Coordinator:
         assert not self._waiting, "plan() before every Done of the last step"
         if self.halt is not None:
             return None
-        due = {n: min(self._next[n], self._pending[n]) for n in self.names}
-        t = max(min(due.values()), 0.0)
+        names, nxt, pending = self.names, self._next, self._pending
+        due = [min(nxt[n], pending[n]) for n in names]
+        t = max(min(due), 0.0)
         if t > self.duration:
             return None
         if t < self.t:
@@ -272,10 +285,11 @@ class Coordinator:
         self.t = t
         self.step_no += 1
         self.rounds += 1
-        active = tuple(n for n in self.names if due[n] <= t)
+        active = tuple([n for n, d in zip(names, due, strict=True) if d <= t])
         self._waiting = set(active)
         self._incoming = {}
-        return Grant(self.step_no, t, active, {n: self._expected[n] for n in active})
+        expected = self._expected
+        return Grant(self.step_no, t, active, {n: expected[n] for n in active})
 
     def done(self, d: Done) -> None:
         if d.name not in self._waiting or d.step != self.step_no:

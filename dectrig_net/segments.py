@@ -15,11 +15,10 @@ import math
 from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cached_property
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 from numpy.polynomial import chebyshev as C
-from scipy.optimize import brentq
 
 from dectrig_net.systems import Matrix, Vector
 
@@ -37,6 +36,25 @@ _FIXED_SCAN = 128
 _FIXED_XI = np.linspace(-1.0, 1.0, _FIXED_SCAN + 1)
 _FIXED_S = 0.5 * (_FIXED_XI + 1.0)  # fractions of the segment
 _FIXED_MAT = C.chebvander(_FIXED_XI, NODES - 1)  # (grid, NODES): values = mat @ coeffs
+
+
+_T = TypeVar("_T")
+
+
+class _once(Generic[_T]):
+    """``functools.cached_property`` without its lock (Python 3.11 takes one on every first
+    access, which costs more than some of these take to compute; there is one per segment
+    and sensor step). Computing twice from two threads would give the same value."""
+
+    def __init__(self, fn: Callable[[Any], _T]) -> None:
+        self.fn, self.name, self.__doc__ = fn, fn.__name__, fn.__doc__
+
+    def __get__(self, obj: Any, owner: Any = None) -> _T:
+        if obj is None:
+            return self  # type: ignore[return-value]
+        value = self.fn(obj)
+        obj.__dict__[self.name] = value  # later lookups find it before this descriptor
+        return value
 
 
 def node_offsets(h: float) -> Vector:
@@ -77,17 +95,17 @@ class Segment:
         """The same segment restricted to row k (a 1-component segment)."""
         return Segment(self.t0, self.h, (self.comps[k],), self.coeffs[k : k + 1])
 
-    @cached_property
+    @_once
     def rows(self) -> list[tuple[float, float, list[float]]]:
         """Per row, for scalar Clenshaw without numpy overhead: the last two coefficients
         and the others from the third-to-last down to the first, as Python floats."""
         return [(row[-1], row[-2], row[-3::-1]) for row in self.coeffs.tolist()]
 
-    @cached_property
-    def scan(self) -> tuple[list[float], Matrix]:
-        """Times of the fixed scan grid (a list: bisect is cheaper than searchsorted
-        on one value) and the carried components' values there."""
-        return (self.t0 + self.h * _FIXED_S).tolist(), self.coeffs @ _FIXED_MAT.T
+    @_once
+    def grid(self) -> tuple[list[float], list[list[float]]]:
+        """Times of the fixed scan grid and, per row, the values there, as Python lists:
+        the search walks a few dozen of them, cheaper in a loop than in numpy calls."""
+        return (self.t0 + self.h * _FIXED_S).tolist(), (self.coeffs @ _FIXED_MAT.T).tolist()
 
     def value(self, k: int, t: float) -> float:
         """Row k at a scalar t: the same Clenshaw recurrence, operation for operation,
@@ -177,9 +195,10 @@ def first_level_crossing(
     """``first_crossing`` of g(t) = (held - x(t))^2 - w2 x(t)^2, x = row k of ``seg``.
 
     The same answer, much cheaper: the sign change is looked for on the segment's
-    fixed grid (values from one matrix product) and polished on a scalar Clenshaw
-    evaluation. ``g`` must be that function, vectorised; it is the fallback if the
-    grid values and the scalar evaluation disagree about a sign (rounding, within
+    fixed grid (values computed once per segment) and polished by Newton steps on a
+    scalar Clenshaw evaluation of x and dx/dt, ending on the first float at which the
+    scalar g is >= 0. ``g`` must be that function, vectorised; it is the fallback if
+    the grid values and the scalar evaluation disagree about a sign (rounding, within
     ulps of a root that sits on a grid point), where the general search decides.
     """
     if not b >= a:
@@ -199,20 +218,34 @@ def first_level_crossing(
         d = held - x
         return d * d - w2 * x * x
 
-    if g1(a) >= 0.0:
+    g_a = g1(a)
+    if g_a >= 0.0:
         return a
-    ts, xs = seg.scan
+    ts, rows = seg.grid
+    xs = rows[k]
     i0 = bisect_right(ts, a)  # grid points in (a, b]
     i1 = bisect_right(ts, b)
-    x = xs[k, i0:i1]
-    d = held - x
-    hits = np.flatnonzero(d * d - w2 * x * x >= 0.0)
-    if hits.size:
-        j = i0 + int(hits[0])
+    j = i0
+    if 0.0 < w2 < 1.0 and held != 0.0:
+        # g < 0 exactly between the two levels where |held - x| = w |x| (to rounding,
+        # which the checks of g1 at the bracket's ends below catch): one comparison.
+        w = math.sqrt(w2)
+        lvl_a, lvl_b = held / (1.0 + w), held / (1.0 - w)
+        lvl_lo, lvl_hi = (lvl_a, lvl_b) if held > 0.0 else (lvl_b, lvl_a)
+        while j < i1 and lvl_lo < xs[j] < lvl_hi:
+            j += 1
+    else:
+        while j < i1:
+            x = xs[j]
+            d = held - x
+            if d * d - w2 * x * x >= 0.0:
+                break
+            j += 1
+    if j < i1:
         lo, hi = (ts[j - 1] if j > i0 else a), ts[j]
-        g_hi = g1(hi)
-        if g_hi < 0.0:
-            return first_crossing(g, a, b)
+        x = xs[j]
+        d = held - x
+        g_hi = d * d - w2 * x * x  # the grid's value: only a start for the secant
     else:
         lo = ts[i1 - 1] if i1 > i0 else a
         if not b > lo:
@@ -221,15 +254,83 @@ def first_level_crossing(
         g_hi = g1(hi)
         if g_hi < 0.0:
             return None
-    if lo != a and g1(lo) >= 0.0:
-        return first_crossing(g, a, b)
+    if lo != a:
+        x = xs[j - 1]
+        d = held - x
+        g_lo = d * d - w2 * x * x
+    else:
+        g_lo = g_a
+    # Fast: secant steps from the grid's values, accepted if they end on a float where
+    # the scalar g1 turns >= 0 inside the bracket (in all but rounding-level cases).
+    if g_lo < 0.0 <= g_hi:
+        root = _secant(g1, lo, hi, g_lo, g_hi)
+        if root is not None:
+            found = _first_float(g1, root, lo, hi)
+            if found is not None:
+                return found
+    # Careful: the scalar g1 at both ends decides, the general search if they disagree.
+    g_hi = g1(hi)
+    if g_hi < 0.0:
+        return first_crossing(g, a, b) if j < i1 else None
+    if lo != a:
+        g_lo = g1(lo)
+        if g_lo >= 0.0:
+            return first_crossing(g, a, b)
     if g_hi == 0.0:
         return hi
     return _polish(g1, lo, hi)
 
 
+def _secant(
+    g1: Callable[[float], float], lo: float, hi: float, g_lo: float, g_hi: float
+) -> float | None:
+    """The root of g1 in (lo, hi) to within rounding by secant steps (superlinear; on a
+    bracket much shorter than the segment g1 is nearly straight, so three or four evaluations
+    suffice); None if an iterate leaves the bracket or it does not settle (then bisect)."""
+    width = hi - lo
+    p, g_p = hi, g_hi
+    r = lo + width * (g_lo / (g_lo - g_hi))
+    for _ in range(10):
+        g_r = g1(r)
+        if g_r == g_p:
+            return None
+        step = g_r * (r - p) / (g_r - g_p)
+        p, g_p = r, g_r
+        r -= step
+        if not lo < r <= hi:
+            return None
+        # Once a step is this small the next one is below rounding: r is the root to
+        # within the last few floats.
+        if abs(step) <= 1e-8 * width:
+            return r
+    return None
+
+
+def _first_float(g1: Callable[[float], float], r: float, lo: float, hi: float) -> float | None:
+    """The first float in (lo, hi] at which g1 >= 0 after one where it is < 0, found within
+    a few floats of r; None if there is none that close."""
+    if g1(r) >= 0.0:
+        for _ in range(4):
+            below = math.nextafter(r, -math.inf)
+            if below <= lo:
+                return None
+            if g1(below) < 0.0:
+                return r
+            r = below
+    else:
+        for _ in range(4):
+            r = math.nextafter(r, math.inf)
+            if r > hi:
+                return None
+            if g1(r) >= 0.0:
+                return r
+    return None
+
+
 def _polish(g1: Callable[[float], float], lo: float, hi: float) -> float:
     """The first instant in (lo, hi] where g1 >= 0, given g1(lo) < 0 <= g1(hi)."""
+    from scipy.optimize import brentq  # only the general search needs scipy
+
     root = float(brentq(g1, lo, hi, xtol=1e-15, rtol=8.9e-16))
     # Mostly brentq lands on the sign change itself or next to it: check the two
     # neighbouring floats (two evaluations instead of a bisection's five or six).
