@@ -26,7 +26,7 @@ NODES = 20
 # Chebyshev points of the first kind on [-1, 1] and the matrix that maps
 # values at them to coefficients (interpolation, computed once).
 _XI = np.cos(np.pi * (np.arange(NODES)[::-1] + 0.5) / NODES)
-_TO_COEFFS = np.linalg.inv(C.chebvander(_XI, NODES - 1))
+TO_COEFFS = np.linalg.inv(C.chebvander(_XI, NODES - 1))
 # Grid on which sign changes are looked for before polishing with brentq.
 _SCAN = 96
 # The fast single-component search scans a fixed grid over the whole segment, so the
@@ -82,7 +82,7 @@ class Segment:
     @staticmethod
     def from_values(t0: float, h: float, comps: tuple[int, ...], values: Matrix) -> Segment:
         """values: shape (len(comps), NODES), x at ``t0 + node_offsets(h)``."""
-        return Segment(t0, h, comps, np.asarray(values, dtype=float) @ _TO_COEFFS.T)
+        return Segment(t0, h, comps, np.asarray(values, dtype=float) @ TO_COEFFS.T)
 
     def _xi(self, t: float | Vector) -> float | Vector:
         return 2.0 * (np.asarray(t, dtype=float) - self.t0) / self.h - 1.0

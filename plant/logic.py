@@ -21,7 +21,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from dectrig_net.protocol import Envelope, Out
-from dectrig_net.segments import NODES, Segment, node_offsets
+from dectrig_net.segments import NODES, TO_COEFFS, Segment, node_offsets
 from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, Vector
 
 TELEMETRY_RATE = 1000.0  # rows per plant second: dense enough for the paper's figures
@@ -41,6 +41,13 @@ class Propagator:
             aug[:n, :n] = system.A
             aug[:n, n:] = system.B
             self._expm = np.stack([expm(aug * s)[:n] for s in self.s])  # (NODES, n, n+m)
+
+    def coeffs(self, x0: Vector, u: Vector) -> Matrix:
+        """The segment's Chebyshev coefficients, shape (n, NODES): the node values, then
+        the interpolation. (Composing the two into one matrix would save a product but
+        change the instants in the last bits, which the closed loop amplifies to ~1e-10 s
+        over 10 s; this keeps them the same as before.)"""
+        return self.nodes(x0, u) @ TO_COEFFS.T
 
     def nodes(self, x0: Vector, u: Vector) -> Matrix:
         """Shape (n, NODES)."""
@@ -184,13 +191,13 @@ class PlantLogic:
         ]
 
     def _new_segment(self, t: float) -> list[Out]:
-        values = self.prop.nodes(self.x, self.u)
-        self.seg = Segment.from_values(t, self.h, tuple(range(self.n)), values)
+        coeffs = self.prop.coeffs(self.x, self.u)
+        self.seg = Segment(t, self.h, tuple(range(self.n)), coeffs)
         self.seg_end = t + self.h
         self.segments_sent += self.n
         out = []
         for i in range(self.n):
-            seg = self.seg if self.full else self.seg.component(i)
+            seg = self.seg if self.full else Segment(t, self.h, (i,), coeffs[i : i + 1])
             # The Segment itself: in-process nothing is encoded; the network layer
             # converts it to its wire form at the socket (Segment.to_wire/from_wire).
             out.append(Out("segment", f"sensor/{i + 1}", {"segment": seg}))

@@ -71,14 +71,20 @@ class SensorLogic:
 
     def step(self, t: float, inbox: list[Envelope]) -> list[Out]:
         self.now = t
+        changed = False
         for env in inbox:
             if env.kind == "segment":
                 self.seg = env.body["segment"]
+                changed = True
             elif env.kind == "params":
                 self.w = float(env.body["w"][self.index - 1])
                 self.T = float(env.body["T"][self.index - 1])
                 self.params_received += 1
-        self._recompute()
+                changed = True
+        # Granted at its own candidate with nothing new: searching again from t would
+        # return t itself (the condition holds there), so the search is skipped.
+        if changed or self.candidate != t:
+            self._recompute()
         out: list[Out] = []
         if self.candidate <= t and self.seg is not None and self._halt is None:
             out.extend(self._transmit(t))
