@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import base64
 import math
-from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -36,6 +35,7 @@ _FIXED_SCAN = 128
 _FIXED_XI = np.linspace(-1.0, 1.0, _FIXED_SCAN + 1)
 _FIXED_S = 0.5 * (_FIXED_XI + 1.0)  # fractions of the segment
 _FIXED_MAT = C.chebvander(_FIXED_XI, NODES - 1)  # (grid, NODES): values = mat @ coeffs
+_FIXED_S_LIST: list[float] = _FIXED_S.tolist()
 
 
 _T = TypeVar("_T")
@@ -102,10 +102,11 @@ class Segment:
         return [(row[-1], row[-2], row[-3::-1]) for row in self.coeffs.tolist()]
 
     @_once
-    def grid(self) -> tuple[list[float], list[list[float]]]:
-        """Times of the fixed scan grid and, per row, the values there, as Python lists:
-        the search walks a few dozen of them, cheaper in a loop than in numpy calls."""
-        return (self.t0 + self.h * _FIXED_S).tolist(), (self.coeffs @ _FIXED_MAT.T).tolist()
+    def grid(self) -> list[list[float]]:
+        """Per row, the values on the fixed scan grid (its times are t0 + h * s for s in
+        ``_FIXED_S``), as Python lists: the search walks a few dozen of them, cheaper in a
+        loop than in numpy calls."""
+        return (self.coeffs @ _FIXED_MAT.T).tolist()
 
     def value(self, k: int, t: float) -> float:
         """Row k at a scalar t: the same Clenshaw recurrence, operation for operation,
@@ -221,10 +222,9 @@ def first_level_crossing(
     g_a = g1(a)
     if g_a >= 0.0:
         return a
-    ts, rows = seg.grid
-    xs = rows[k]
-    i0 = bisect_right(ts, a)  # grid points in (a, b]
-    i1 = bisect_right(ts, b)
+    xs = seg.grid[k]
+    i0 = _grid_count(t0, h, a)  # grid points in (a, b]
+    i1 = _grid_count(t0, h, b)
     j = i0
     if 0.0 < w2 < 1.0 and held != 0.0:
         # g < 0 exactly between the two levels where |held - x| = w |x| (to rounding,
@@ -242,12 +242,12 @@ def first_level_crossing(
                 break
             j += 1
     if j < i1:
-        lo, hi = (ts[j - 1] if j > i0 else a), ts[j]
+        lo, hi = (t0 + h * _FIXED_S_LIST[j - 1] if j > i0 else a), t0 + h * _FIXED_S_LIST[j]
         x = xs[j]
         d = held - x
         g_hi = d * d - w2 * x * x  # the grid's value: only a start for the secant
     else:
-        lo = ts[i1 - 1] if i1 > i0 else a
+        lo = t0 + h * _FIXED_S_LIST[i1 - 1] if i1 > i0 else a
         if not b > lo:
             return None
         hi = b  # b is off the grid: the piece after the last grid point
@@ -279,6 +279,19 @@ def first_level_crossing(
     if g_hi == 0.0:
         return hi
     return _polish(g1, lo, hi)
+
+
+def _grid_count(t0: float, h: float, t: float) -> int:
+    """How many times of the fixed grid, t0 + h * s (numpy's float for float), are <= t:
+    ``bisect_right`` on them, from an estimate without building the list."""
+    s = _FIXED_S_LIST
+    last = len(s)
+    j = min(max(int((t - t0) / h * _FIXED_SCAN), 0), last)
+    while j < last and t0 + h * s[j] <= t:
+        j += 1
+    while j > 0 and t0 + h * s[j - 1] > t:
+        j -= 1
+    return j
 
 
 def _secant(

@@ -98,3 +98,24 @@ def test_non_finite_coefficients_are_refused() -> None:
     seg.coeffs[0, 3] = np.inf
     with pytest.raises(ValueError):
         Segment.from_wire(seg.to_wire())
+
+
+def test_grid_count_is_bisect_on_the_grid_times() -> None:
+    from bisect import bisect_right
+
+    from dectrig_net.segments import _FIXED_S, _grid_count
+
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        t0 = float(rng.uniform(0.0, 100.0))
+        h = float(rng.choice([1e-6, 0.002, 0.05, 1.0]))
+        ts = (t0 + h * _FIXED_S).tolist()
+        # random times, the grid times themselves and their neighbouring floats
+        j = int(rng.integers(0, len(ts)))
+        for t in (
+            float(t0 + rng.uniform(-0.1, 1.1) * h),
+            ts[j],
+            np.nextafter(ts[j], -np.inf),
+            np.nextafter(ts[j], np.inf),
+        ):
+            assert _grid_count(t0, h, float(t)) == bisect_right(ts, float(t))
