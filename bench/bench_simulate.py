@@ -6,10 +6,11 @@ event functions, DOP853, rtol 1e-12) on the same scenario, then compares the
 event instants. Each is timed as the best of ``--repeat`` interleaved runs, since
 the machine is shared and the minimum is the least disturbed measurement.
 
-    .venv/bin/python bench/bench_simulate.py [--duration 10] [--repeat 7]
+    .venv/bin/python bench/bench_simulate.py [--duration 10] [--repeat 7] [--profile 25]
 
-Target of the issue: simulate >= 20x faster than the naive code, instants agreeing
-to 1e-6 s. It prints what it measures, whatever that is.
+Target (issue 9, item 2): simulate >= 10x faster than the naive code, instants agreeing
+to 1e-9 s. It prints what it measures, whatever that is, with the cost per superstep
+and per transmission; ``--profile N`` adds the top N entries of a profile of simulate.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="batch-reactor")
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="print N profile rows")
     args = ap.parse_args()
 
     setup = prepare(load_scenario(args.scenario), duration=args.duration)
@@ -85,14 +87,29 @@ def main() -> None:
     speedup = t_naive / t_sim
     print(
         f"speed-up simulate / naive: {speedup:.2f}x wall, "
-        f"{min(naives_cpu) / min(sims_cpu):.2f}x CPU (target >= 20x)"
+        f"{min(naives_cpu) / min(sims_cpu):.2f}x CPU (target >= 10x)"
     )
-    print(f"worst instant disagreement: {worst:.3e} s (target <= 1e-6 s)")
+    print(f"worst instant disagreement: {worst:.3e} s (target <= 1e-9 s)")
+    rounds = summary["coordination"]["rounds"]
+    tx = sum(e["transmissions"] for e in summary["sensors"])
     print(
-        f"simulate: {summary['coordination']['rounds']} supersteps, "
-        f"{sum(e['transmissions'] for e in summary['sensors'])} transmissions, "
-        f"{1e6 * t_sim / summary['coordination']['rounds']:.1f} us per superstep"
+        f"simulate: {rounds} supersteps, {tx} transmissions ({rounds / tx:.2f} supersteps each); "
+        f"{1e6 * t_sim / rounds:.1f} us per superstep, {1e6 * t_sim / tx:.1f} us per "
+        f"transmission (CPU {1e6 * min(sims_cpu) / tx:.1f})"
     )
+    print(
+        f"naive:    {1e6 * t_naive / tx:.1f} us per transmission "
+        f"(CPU {1e6 * min(naives_cpu) / tx:.1f})"
+    )
+    if args.profile:
+        import cProfile
+        import pstats
+
+        prof = cProfile.Profile()
+        prof.runcall(simulate, setup)
+        print(f"profile of one simulate (top {args.profile} by own time; the profiler inflates")
+        print("call-heavy code, so read it for proportions):")
+        pstats.Stats(prof, stream=sys.stdout).sort_stats("tottime").print_stats(args.profile)
 
 
 if __name__ == "__main__":
