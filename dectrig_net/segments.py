@@ -196,11 +196,12 @@ def first_level_crossing(
     """``first_crossing`` of g(t) = (held - x(t))^2 - w2 x(t)^2, x = row k of ``seg``.
 
     The same answer, much cheaper: the sign change is looked for on the segment's
-    fixed grid (values computed once per segment) and polished by Newton steps on a
-    scalar Clenshaw evaluation of x and dx/dt, ending on the first float at which the
-    scalar g is >= 0. ``g`` must be that function, vectorised; it is the fallback if
-    the grid values and the scalar evaluation disagree about a sign (rounding, within
-    ulps of a root that sits on a grid point), where the general search decides.
+    fixed grid (values computed once per segment, walked in plain Python) and polished
+    by secant steps on a scalar Clenshaw evaluation of g, ending on the first float at
+    which the scalar g is >= 0 (so the answer does not depend on the path of the
+    search). ``g`` must be that function, vectorised; it is the fallback if the grid
+    values and the scalar evaluation disagree about a sign (rounding, within ulps of a
+    root that sits on a grid point), where the general search decides.
     """
     if not b >= a:
         return None
