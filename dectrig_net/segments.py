@@ -93,7 +93,11 @@ class Segment:
 
     def component(self, k: int) -> Segment:
         """The same segment restricted to row k (a 1-component segment)."""
-        return Segment(self.t0, self.h, (self.comps[k],), self.coeffs[k : k + 1])
+        seg = Segment(self.t0, self.h, (self.comps[k],), self.coeffs[k : k + 1])
+        rows = self.__dict__.get("rows")
+        if rows is not None:  # already made here: the same floats, so hand them down
+            seg.__dict__["rows"] = [rows[k]]
+        return seg
 
     @_once
     def rows(self) -> list[tuple[float, float, list[float]]]:

@@ -94,6 +94,8 @@ class PlantLogic:
         self.h = segment
         self.prop = Propagator(system, segment)
         self.full = full_state_sensing
+        self._comps = tuple(range(self.n))
+        self._sensors = [f"sensor/{i + 1}" for i in range(self.n)]
         self.seg: Segment | None = None
         self.seg_end = 0.0  # first event: the initial segment at t = 0
         self.rate = telemetry_rate
@@ -191,16 +193,16 @@ class PlantLogic:
         ]
 
     def _new_segment(self, t: float) -> list[Out]:
-        coeffs = self.prop.coeffs(self.x, self.u)
-        self.seg = Segment(t, self.h, tuple(range(self.n)), coeffs)
+        self.seg = seg_all = Segment(t, self.h, self._comps, self.prop.coeffs(self.x, self.u))
+        _ = seg_all.rows  # made once here (the plant reads its state off them) for all sensors
         self.seg_end = t + self.h
         self.segments_sent += self.n
         out = []
-        for i in range(self.n):
-            seg = self.seg if self.full else Segment(t, self.h, (i,), coeffs[i : i + 1])
+        for i, dst in enumerate(self._sensors):
+            seg = seg_all if self.full else seg_all.component(i)
             # The Segment itself: in-process nothing is encoded; the network layer
             # converts it to its wire form at the socket (Segment.to_wire/from_wire).
-            out.append(Out("segment", f"sensor/{i + 1}", {"segment": seg}))
+            out.append(Out("segment", dst, {"segment": seg}))
         return out
 
 

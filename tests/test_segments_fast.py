@@ -119,3 +119,11 @@ def test_grid_count_is_bisect_on_the_grid_times() -> None:
             np.nextafter(ts[j], np.inf),
         ):
             assert _grid_count(t0, h, float(t)) == bisect_right(ts, float(t))
+
+
+def test_a_component_hands_down_the_same_rows_it_would_make() -> None:
+    for seg in _segments(5, seed=9):
+        _ = seg.rows
+        for k in range(3):
+            fresh = Segment(seg.t0, seg.h, (k,), seg.coeffs[k : k + 1].copy())
+            assert seg.component(k).rows == fresh.rows
