@@ -76,8 +76,8 @@ class ControllerLogic:
             u = self.system.k(self.x_s)
             # t_tx: the instant of the transmission that caused this input, so that a
             # real-time plant can measure the actuation delay end to end.
-            body = {"u": np.atleast_1d(np.asarray(u, dtype=float)).tolist(),
-                    "t_tx": env.body.get("t", t)}
+            u_list = np.atleast_1d(np.asarray(u, dtype=float)).tolist()
+            body = {"u": u_list, "t_tx": env.body.get("t", t)}
             out.append(Out("u", "plant", body))
             out.append(Out("obs", "", {"kind": "xs", "t": t, "x_s": self.x_s.tolist()}))
             if self.updates_enabled and not self._dwell_check and t >= self.t_V + self.dwell:
