@@ -24,6 +24,7 @@ from dectrig_net.protocol import Envelope, Out
 from dectrig_net.segments import NODES, TO_COEFFS, Segment, node_offsets
 from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, Vector
 
+DIVERGED = 1e100  # |x| beyond this: V = x'Px would overflow float64 (about 1e308)
 TELEMETRY_RATE = 1000.0  # rows per plant second: dense enough for the paper's figures
 
 
@@ -105,12 +106,13 @@ class PlantLogic:
         self.inputs_applied = 0
         self.segments_sent = 0
         self.telemetry_rows = 0
+        self._halt: str | None = None
 
     def next_time(self) -> float:
         return self.seg_end
 
     def halted(self) -> str | None:
-        return None
+        return self._halt
 
     def step(self, t: float, inbox: list[Envelope]) -> list[Out]:
         out: list[Out] = []
@@ -124,6 +126,13 @@ class PlantLogic:
         if new_u is None and t < self.seg_end:
             return out
         out.extend(self._advance(t))
+        if not float(np.max(np.abs(self.x))) < DIVERGED:
+            # No segment from a state beyond floating point: stop the run and say why.
+            self._halt = (
+                f"the plant state diverged (|x| >= {DIVERGED:g}) at t = {t:.6f} s: the loop "
+                "is unstable here (in real time the delays may be too long for it)"
+            )
+            return out
         if new_u is not None:
             self.u = new_u
         out.extend(self._new_segment(t))

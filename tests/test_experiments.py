@@ -352,7 +352,7 @@ def _processes_mentioning(text: str) -> list[int]:
 def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) -> None:
     out = tmp_path / "interrupted.csv"
     args = ["sweep", "batch-reactor", "--grid", "network.sensor_to_controller.latency=lin:0:0.01:8",
-            "--seeds", "6", "--set", LOSS, "--duration", "1.5"]
+            "--seeds", "10", "--set", LOSS, "--duration", "5"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "dectrig_net", *args, "--workers", "2", "-o", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -87,7 +87,8 @@ def test_the_readme_has_snippets_of_each_kind() -> None:
 
 def run_sh(body: str, scratch: Path) -> None:
     env = {**os.environ, "PATH": f"{bin_dir()}{os.pathsep}{os.environ.get('PATH', '')}"}
-    for raw in body.splitlines():
+    # a command continued over several lines (a trailing backslash) is one command
+    for raw in re.sub(r"\\\n\s*", " ", body).splitlines():
         command = re.sub(r"\s+#.*$", "", raw).strip()
         if not command or command.startswith("#"):
             continue
