@@ -119,7 +119,8 @@ def test_web_viewer_in_a_real_browser_during_a_realtime_run(tmp_path: Path) -> N
     # Long enough to outlast the viewer's load; the test stops it with SIGINT when done.
     proc = subprocess.Popen(
         [PY, "-m", "dectrig_net", "run", "batch-reactor", "--clock", "realtime",
-         "--speed", "0.25", "--serve", "--duration", "600", "--quiet", "--record", str(tmp_path / "web.rrd")],
+         "--speed", "0.25", "--serve", "--duration", "600", "--quiet",
+         "--record", str(tmp_path / "web.rrd")],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=err.open("w"), text=True,
         start_new_session=True,
     )
