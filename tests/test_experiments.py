@@ -351,8 +351,10 @@ def _processes_mentioning(text: str) -> list[int]:
 @pytest.mark.timeout(400)
 def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) -> None:
     out = tmp_path / "interrupted.csv"
+    # long enough (80 runs of 5 plant seconds) to be interrupted after the first checkpoint
+    seeds, duration = 10, 5.0
     args = ["sweep", "batch-reactor", "--grid", "network.sensor_to_controller.latency=lin:0:0.01:8",
-            "--seeds", "10", "--set", LOSS, "--duration", "5"]
+            "--seeds", str(seeds), "--set", LOSS, "--duration", str(duration)]
     proc = subprocess.Popen(
         [sys.executable, "-m", "dectrig_net", *args, "--workers", "2", "-o", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -373,12 +375,13 @@ def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) ->
     time.sleep(0.5)
     assert _processes_mentioning(str(out)) == [], "a worker outlived the interrupted sweep"
     meta, rows = ex.read_table(out)
-    assert meta["complete"] is False and 0 < len(rows) == meta["rows"] < 48
+    assert meta["complete"] is False and 0 < len(rows) == meta["rows"] < 8 * seeds
 
     full = dn.sweep(
-        "batch-reactor", grid={"network.sensor_to_controller.latency": "lin:0:0.01:8"}, seeds=6,
+        "batch-reactor", grid={"network.sensor_to_controller.latency": "lin:0:0.01:8"},
+        seeds=seeds,
         overrides={"network.sensor_to_controller.loss": {"model": "bernoulli", "p": 0.1}},
-        duration=1.5, workers=1, as_list=True,
+        duration=duration, workers=2, as_list=True,
     )
     by_key = {(r["point"], r["seed"]): r for r in stable(full)}
     for r in stable(rows):  # exactly finished rows, each as in an uninterrupted sweep
@@ -387,7 +390,7 @@ def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) ->
     done = dectrig(*args, "--workers", "2", "--resume", str(out), timeout=240)
     assert done.returncode == 0, done.stderr
     meta, rows = ex.read_table(out)
-    assert meta["complete"] is True and meta["rows"] == 48
+    assert meta["complete"] is True and meta["rows"] == 8 * seeds
     assert stable(rows) == stable(full)
 
 
