@@ -153,11 +153,11 @@ def show(scenario: ScenarioArg, set_: SetOpt = None) -> None:
 
 
 @app.command()
-def design(scenario: ScenarioArg, as_json: JsonOpt = False) -> None:
+def design(scenario: ScenarioArg, as_json: JsonOpt = False, set_: SetOpt = None) -> None:
     """The design numbers: P, eigenvalues of the closed loop, w_i, T_i, tau's coefficients."""
     import numpy as np
 
-    setup = _setup(scenario)
+    setup = _setup(scenario, overrides=set_)
     d = setup.design.to_dict()
     if as_json:
         typer.echo(json.dumps(d))
@@ -165,7 +165,12 @@ def design(scenario: ScenarioArg, as_json: JsonOpt = False) -> None:
         return
     np.set_printoptions(precision=5, suppress=False, linewidth=100)
     typer.echo(f"scenario {setup.scenario.name}   level c = {setup.design.c}")
-    typer.echo(f"P =\n{np.array(setup.design.P)}")
+    P = np.array(setup.design.P)
+    if P.ndim == 2 and setup.n > 8:  # a 64 x 64 matrix is unreadable: its spectrum (--json: P)
+        eig_P = np.linalg.eigvalsh(P)
+        typer.echo(f"P: {setup.n} x {setup.n}, eigenvalues in [{eig_P[0]:.5g}, {eig_P[-1]:.5g}]")
+    else:
+        typer.echo(f"P =\n{P}")
     eig = ", ".join(
         f"{z.real:.4f}{z.imag:+.4f}i" if abs(z.imag) > 1e-12 else f"{z.real:.4f}"
         for z in setup.design.eigenvalues

@@ -9,12 +9,15 @@ The file format (unknown keys anywhere are an error)::
     name = "my-system"          # optional, default: the file's stem
     description = "..."         # optional
     [system]
-    kind = "lti"                # or "python"
+    kind = "lti"                # or "python", or a family: "oscillators"
     A = [[...], ...]            # n x n   (lti)
     B = [[...], ...]            # n x m   (lti)
     K = [[...], ...]            # m x n   (lti); u = K (x + x_e)
     factory = "module:function" # (python) factory(Q=..., theta=..., sigma=..., **params)
     [system.params]             # (python) keyword arguments: numbers, strings, bools, arrays
+    count = 4                   # (oscillators) and stiffness, damping, coupling, kp, kd:
+                                # the family generates A, B, K (dectrig_net/families.py),
+                                # and the defaults of design.theta (equal) and initial.x0
     [design]
     Q = [[...], ...]            # optional, default identity; symmetric positive definite
     theta = [...]               # n values in (0, 1), sum <= 1
@@ -56,6 +59,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal, cast
 
 import numpy as np
+
+from dectrig_net import families
+from dectrig_net.families import FAMILY_KINDS, OSCILLATOR_DEFAULTS
 
 if TYPE_CHECKING:  # systems imports nothing from here, but keep the load path light
     from dectrig_net.systems import ControlSystem
@@ -140,11 +146,12 @@ class NetworkSpec:
 
 @dataclass(frozen=True)
 class SystemSpec:
-    kind: Literal["lti", "python"]
+    kind: Literal["lti", "python", "oscillators"]
     A: list[list[float]] | None = None
     B: list[list[float]] | None = None
     K: list[list[float]] | None = None
     factory: str | None = None  # "module:function" for kind = "python"
+    # kind = "python": the factory's keyword arguments; a family kind: its keys (count, ...)
     params: dict[str, object] = field(default_factory=dict)
 
 
@@ -219,13 +226,13 @@ _INT64_MAX = 2**63 - 1
 _THETA_SUM_TOL = 1e-9
 _SYM_TOL = 1e-12  # relative; the same tolerance as dectrig_net.design.validated_Q
 
-SYSTEM_KINDS: tuple[str, ...] = ("lti", "python")
+SYSTEM_KINDS: tuple[str, ...] = ("lti", "python", *FAMILY_KINDS)
 JITTER_DISTS: tuple[str, ...] = ("uniform", "normal")
 LOSS_MODELS: tuple[str, ...] = ("bernoulli", "gilbert-elliott")
 LINKS: tuple[str, ...] = ("sensor_to_controller", "controller_to_plant", "controller_to_sensors")
 
 _TOP_KEYS = ("name", "description", "system", "design", "initial", "run", "controller", "network")
-_SYSTEM_KEYS = ("kind", "A", "B", "K", "factory", "params")
+_SYSTEM_KEYS = ("kind", "A", "B", "K", "factory", "params", *OSCILLATOR_DEFAULTS)
 _DESIGN_KEYS = ("Q", "theta", "sigma", "c")
 _INITIAL_KEYS = ("x0", "xs0")
 _RUN_KEYS = (
@@ -360,10 +367,20 @@ def scenario_from_dict(
             raise ScenarioError(section, f"missing required table [{section}]")
 
     initial_t = _table(top["initial"], "initial", _INITIAL_KEYS)
-    x0 = _state_vector(_required(initial_t, "x0", "initial", "a list of numbers"), "initial.x0")
-    n = len(x0)
-    system = _system(top["system"], n)
-    design = _design(top["design"], n)
+    family = _family(top["system"])
+    if family is None:
+        x0 = _state_vector(
+            _required(initial_t, "x0", "initial", "a list of numbers"), "initial.x0"
+        )
+        n = len(x0)
+        system = _system(top["system"], n)
+        design = _design(top["design"], n)
+    else:  # the family fixes n and the defaults of x0 and theta
+        system = family
+        count = cast(int, family.params["count"])
+        n = 2 * count
+        x0 = _vector(initial_t.get("x0", families.oscillator_x0(count)), "initial.x0", n)
+        design = _design(top["design"], n, default_theta=families.equal_theta(n))
     xs0 = _vector(initial_t.get("xs0", x0), "initial.xs0", n)
     run = _run(top.get("run", {}))
     controller = _controller(top.get("controller", {}))
@@ -383,6 +400,41 @@ def scenario_from_dict(
 # --------------------------------------------------------------------------------------
 # sections
 # --------------------------------------------------------------------------------------
+
+
+def _family(value: object) -> SystemSpec | None:
+    """The system of a family kind (``oscillators``), generated; None for lti/python."""
+    table = _table(value, "system", _SYSTEM_KEYS)
+    kind = _choice(
+        _required(table, "kind", "system", "one of lti, python"), "system.kind", SYSTEM_KINDS
+    )
+    if kind not in FAMILY_KINDS:
+        for key in OSCILLATOR_DEFAULTS:
+            if key in table:
+                raise ScenarioError(
+                    f"system.{key}", f'not allowed with kind = "{kind}" (only with a family kind)'
+                )
+        return None
+    for key in ("A", "B", "K", "factory", "params"):
+        if key in table:
+            raise ScenarioError(
+                f"system.{key}", f'not allowed with kind = "{kind}" (the family generates it)'
+            )
+    d = OSCILLATOR_DEFAULTS
+    count = _integer(
+        table.get("count", d["count"]), "system.count", ge=1, le=families.MAX_COUNT
+    )
+    params: dict[str, object] = {"count": count}
+    params["stiffness"] = _finite(table.get("stiffness", d["stiffness"]), "system.stiffness")
+    for key in ("damping", "coupling"):
+        params[key] = _real(table.get(key, d[key]), f"system.{key}", ge=0.0)
+    for key in ("kp", "kd"):
+        params[key] = _finite(table.get(key, d[key]), f"system.{key}")
+    floats = cast(dict[str, float], params)
+    A, B, K = families.oscillator_chain(
+        count, *(floats[k] for k in ("stiffness", "damping", "coupling", "kp", "kd"))
+    )
+    return SystemSpec(kind="oscillators", A=A, B=B, K=K, params=params)
 
 
 def _system(value: object, n: int) -> SystemSpec:
@@ -447,14 +499,17 @@ def _system(value: object, n: int) -> SystemSpec:
     return SystemSpec(kind="python", factory=factory, params=params)
 
 
-def _design(value: object, n: int) -> DesignSpec:
+def _design(value: object, n: int, default_theta: list[float] | None = None) -> DesignSpec:
     table = _table(value, "design", _DESIGN_KEYS)
     if "Q" in table:
         Q = _square(table["Q"], "design.Q", n)
         _check_spd(Q, "design.Q")
     else:
         Q = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
-    theta = _vector(_required(table, "theta", "design", f"{n} values in (0, 1)"), "design.theta", n)
+    raw_theta = table.get("theta", default_theta)
+    if raw_theta is None:
+        raw_theta = _required(table, "theta", "design", f"{n} values in (0, 1)")
+    theta = _vector(raw_theta, "design.theta", n)
     for i, t in enumerate(theta):
         if not 0.0 < t < 1.0:
             raise ScenarioError(f"design.theta[{i}]", f"expected a number in (0, 1), got {t!r}")
@@ -953,6 +1008,8 @@ def apply_overrides(scenario: Scenario, overrides: Sequence[str]) -> Scenario:
     file, so a bad override fails with the usual one-line :class:`ScenarioError`.
     """
     document: dict[str, object] = tomllib.loads(to_toml(scenario))
+    if scenario.system.kind in FAMILY_KINDS:
+        _drop_family_defaults(document, scenario)
     for item in overrides:
         key, sep, raw = item.partition("=")
         key, raw = key.strip(), raw.strip()
@@ -973,6 +1030,24 @@ def apply_overrides(scenario: Scenario, overrides: Sequence[str]) -> Scenario:
             node = child
         node[parts[-1]] = value
     return scenario_from_dict(document, default_name=scenario.name)
+
+
+def _drop_family_defaults(document: dict[str, object], scenario: Scenario) -> None:
+    """Remove the values a family generated (x0, theta, identity Q, xs0 = x0) from the
+    written document, so that ``--set system.count=32`` regenerates them for the new n;
+    values the scenario set differently stay (and must then fit the new n)."""
+    count = cast(int, scenario.system.params["count"])
+    n = scenario.n
+    design = cast(dict[str, object], document["design"])
+    initial = cast(dict[str, object], document["initial"])
+    if scenario.design.theta == families.equal_theta(n):
+        design.pop("theta", None)
+    if scenario.design.Q in (None, np.eye(n).tolist()):
+        design.pop("Q", None)
+    if scenario.initial.xs0 in (None, scenario.initial.x0):
+        initial.pop("xs0", None)
+    if scenario.initial.x0 == families.oscillator_x0(count):
+        initial.pop("x0", None)
 
 
 def _override_value(raw: str) -> object:
@@ -1005,6 +1080,9 @@ def to_toml(scenario: Scenario) -> str:
     if s.system.kind == "lti":
         for key in ("A", "B", "K"):
             out.append(f"{key} = {_toml_matrix(getattr(s.system, key))}")
+    elif s.system.kind in FAMILY_KINDS:
+        out += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in s.system.params.items()]
+        out.append("# A, B, K are generated from these keys: `dectrig design` shows the design")
     else:
         out.append(f"factory = {_toml_string(s.system.factory or '')}")
         out += ["", "[system.params]"]
@@ -1164,7 +1242,7 @@ def build_system(scenario: Scenario) -> ControlSystem:
     Q = np.eye(n) if scenario.design.Q is None else np.array(scenario.design.Q, dtype=float)
     theta = np.array(scenario.design.theta, dtype=float)
     sigma = float(scenario.design.sigma)
-    if spec.kind == "lti":
+    if spec.kind in ("lti", *FAMILY_KINDS):
         if spec.A is None or spec.B is None or spec.K is None:
             raise ScenarioError("system", 'kind = "lti" needs A, B and K')
         A = np.array(spec.A, dtype=float)
