@@ -76,6 +76,7 @@ class RoleNode:
         # Real time only, in wall seconds: ideal trigger instant -> the send really done
         # (sensors), and a sensor's send -> the input applied (plant).
         self.delays: dict[str, DelayHistogram] = {}
+        self.lag = 0.0  # real time: wall seconds the last step came after its due time
         self.start: dict[str, Any] | None = None
         self.failure: str | None = None
         self.t_end: float | None = None  # the supervisor's finish
@@ -276,6 +277,11 @@ class RoleNode:
         if now >= self.setup.duration or self.done.is_set():
             return
         ideal = self.runner.role.next_time()
+        due = min(ideal, self.runner.pending_min())
+        if due <= now:  # how far behind the wall clock this step is (the summary's "lag")
+            speed = self.start["speed"] if self.start else 1.0
+            self.lag = (now - max(due, 0.0)) / speed
+            self.delays.setdefault("step_lag", DelayHistogram()).add(self.lag)
         applied = [e for e in self.runner.inbox if e.kind == "u" and e.deliver <= now]
         sent, obs, done = self.runner.step(now)
         for env in sent:
@@ -312,16 +318,18 @@ class RoleNode:
                                      max(now, 0.0), duration))
                     break
                 due = min(self.runner.role.next_time(), self.runner.pending_min())
-                if due <= now:
-                    self._step_realtime()
-                    continue
+                # heartbeat before stepping: a role that has fallen behind never idles,
+                # and its heartbeat (with its lag) is what shows that it has
                 if time.monotonic() - last_status > 0.25:
                     last_status = time.monotonic()
                     self.bus.publish(
                         f"status/{self.name}",
-                        {"t": now,
+                        {"t": now, "lag": self.lag,
                          "tx": int(getattr(self.runner.role, "transmission_count", 0))},
                     )
+                if due <= now:
+                    self._step_realtime()
+                    continue
                 self.lock.wait(max(0.0, min((min(due, duration) - now) / speed, 0.05)))
         self._linger()
 

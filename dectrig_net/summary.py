@@ -6,8 +6,10 @@ Always present: ``scenario``, ``duration``, ``trigger``, ``seed``, ``clock``, ``
 (per link: sent, delivered, dropped, mean_latency, max_latency; in real time also
 transport_mean, transport_max), ``coordination`` and ``wall_time``. Only when they
 apply: ``updates`` (Theorem 3), ``lost`` (roles lost mid-run), ``malformed`` (networked
-runs: rejected messages per role), ``delays`` (real time: trigger to send, send to actuation) and
-``recording`` (the logger's report). Times are plant seconds unless named otherwise.
+runs: rejected messages per role), ``delays`` (real time: trigger to send, send to actuation,
+``step_lag``: each step after its due instant), ``lag`` (real time: ``delays.step_lag``, how far
+behind the wall clock the run fell) and ``recording`` (the logger's report). Times are plant
+seconds unless named otherwise.
 """
 
 from __future__ import annotations
@@ -92,6 +94,50 @@ def _ms(v: float | None) -> str:
     return "-" if v is None else f"{1e3 * v:.2f}"
 
 
+# Above this many sensors the human summary condenses the per-sensor table and the
+# per-sensor links (the full table stays in --json).
+CONDENSE_SENSORS = 16
+
+
+def _sensor_row(e: dict[str, Any]) -> str:
+    ratio = "-" if not e["mean_interval"] else f"{e['T'] / e['mean_interval']:.2f}"
+    lost = f"  lost at t={e['lost_at']:.3f} s" if e.get("lost_at") is not None else ""
+    return (
+        f"{e['index']:>6} {e['w']:>9.4f} {_ms(e['T']):>8} {e['transmissions']:>6}"
+        f" {_ms(e['min_interval']):>9} {_ms(e['mean_interval']):>10} {ratio:>7}{lost}"
+    )
+
+
+def _condensed_sensors(sensors: list[dict[str, Any]]) -> list[str]:
+    """Many sensors: the sensors with the fewest and the most transmissions and the
+    smallest T, each once, then the spread of each column over all of them."""
+    by_tx = sorted(sensors, key=lambda e: (e["transmissions"], e["index"]))
+    picks = {e["index"]: e for e in (*by_tx[:2], *by_tx[-2:], min(sensors, key=lambda e: e["T"]))}
+    picks.update({e["index"]: e for e in sensors if e.get("lost_at") is not None})
+    lines = [_sensor_row(e) for _, e in sorted(picks.items())]
+
+    def spread(key: str, scale: float = 1.0, spec: str = ".2f") -> str:
+        vals = [scale * e[key] for e in sensors if e.get(key) is not None]
+        if not vals:
+            return "-"
+        return f"{min(vals):{spec}} .. {float(np.median(vals)):{spec}} .. {max(vals):{spec}}"
+
+    total = sum(e["transmissions"] for e in sensors)
+    lines += [
+        f"({len(sensors)} sensors; above: the fewest/most transmissions and the smallest T; "
+        "all of them: --json)",
+        f"  min .. median .. max over the sensors:  T {spread('T', 1e3)} ms   "
+        f"tx {spread('transmissions', spec='.0f')} (total {total})   "
+        f"min interval {spread('min_interval', 1e3)} ms",
+    ]
+    return lines
+
+
+def _sensor_link_key(name: str) -> tuple[str, int]:
+    head, _, tail = name.rpartition("/")
+    return (head, int(tail)) if tail.isdigit() else (name, 0)
+
+
 def format_human(s: dict[str, Any]) -> str:
     lines = [
         f"scenario {s['scenario']}  trigger {s['trigger']}  clock {s.get('clock', '?')}  "
@@ -100,13 +146,11 @@ def format_human(s: dict[str, Any]) -> str:
         f"{'sensor':>6} {'w':>9} {'T [ms]':>8} {'tx':>6} {'min [ms]':>9} {'mean [ms]':>10}"
         f" {'T/mean':>7}",
     ]
-    for e in s["sensors"]:
-        ratio = "-" if not e["mean_interval"] else f"{e['T'] / e['mean_interval']:.2f}"
-        lost = f"  lost at t={e['lost_at']:.3f} s" if e.get("lost_at") is not None else ""
-        lines.append(
-            f"{e['index']:>6} {e['w']:>9.4f} {_ms(e['T']):>8} {e['transmissions']:>6}"
-            f" {_ms(e['min_interval']):>9} {_ms(e['mean_interval']):>10} {ratio:>7}{lost}"
-        )
+    many = len(s["sensors"]) > CONDENSE_SENSORS
+    if many:
+        lines += _condensed_sensors(s["sensors"])
+    else:
+        lines += [_sensor_row(e) for e in s["sensors"]]
     lines += [
         "",
         f"V(0) = {s['V0']:.6g}   V(end) = {s['V_end']:.6g}   "
@@ -120,13 +164,15 @@ def format_human(s: dict[str, Any]) -> str:
             f"T = {_fmt_list([1e3 * t for t in last['T']], '.2f')} ms)"
         )
     links = {k: v for k, v in s.get("links", {}).items() if v["sent"]}
+    if many:  # one row for all the sensors' links of each kind
+        links = _pooled_links(links)
     if links:
         lines += [
             "",
             f"{'link':<26} {'sent':>6} {'deliv':>6} {'drop':>5} {'mean lat':>9}"
             f" {'max lat':>8} {'transport':>10}",
         ]
-        for name, v in sorted(links.items()):
+        for name, v in sorted(links.items(), key=lambda kv: _sensor_link_key(kv[0])):
             tr = v.get("transport_mean")
             lines.append(
                 f"{name:<26} {v['sent']:>6} {v['delivered']:>6} {v['dropped']:>5}"
@@ -143,12 +189,48 @@ def format_human(s: dict[str, Any]) -> str:
         bad = {k: v for k, v in s["malformed"].items() if v}
         if bad:
             lines.append(f"malformed messages ignored: {bad}")
+    lag = s.get("lag")
+    if lag:
+        lines.append(
+            f"behind the wall clock (every step against its due instant): p50 "
+            f"{_ms(lag['p50'])} ms, p99 {_ms(lag['p99'])} ms, max {_ms(lag['max'])} ms"
+        )
     if s.get("wall_time") is not None:
         lines.append(f"wall time {s['wall_time']:.2f} s")
     if s.get("stopped"):
         lines.append(f"\nSTOPPED EARLY at t = {s['stopped']['time']:.9f} s: "
                      f"{s['stopped']['reason']}")
     return "\n".join(lines)
+
+
+def _pooled_links(links: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``a/1`` .. ``a/N`` pooled into ``a/1-N`` (sums; means weighted by deliveries)."""
+    out: dict[str, dict[str, Any]] = {}
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for name, v in links.items():
+        head, index = _sensor_link_key(name)
+        if index:
+            groups.setdefault(head, []).append(v)
+        else:
+            out[name] = v
+    for head, vs in groups.items():
+        delivered = sum(v["delivered"] for v in vs)
+
+        def weighted(key: str, vs: list[dict[str, Any]] = vs, d: int = delivered) -> Any:
+            if d == 0 or any(v.get(key) is None for v in vs):
+                return None
+            return sum(v[key] * v["delivered"] for v in vs) / d
+
+        out[f"{head}/1-{len(vs)}"] = {
+            "sent": sum(v["sent"] for v in vs),
+            "delivered": delivered,
+            "dropped": sum(v["dropped"] for v in vs),
+            "mean_latency": weighted("mean_latency"),
+            "max_latency": max((v["max_latency"] for v in vs if v["max_latency"] is not None),
+                               default=None),
+            "transport_mean": weighted("transport_mean"),
+        }
+    return out
 
 
 def _fmt_list(xs: list[float], spec: str) -> str:

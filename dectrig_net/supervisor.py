@@ -73,6 +73,7 @@ class Supervisor:
         self.left: set[str] = set()  # roles gone after the finish
         self.coord_messages = 0
         self.tx_so_far: dict[str, int] = {}
+        self.lag_now: dict[str, float] = {}  # real time: each role's last reported lag
         self.logger_report: dict[str, Any] | None = None
         self.reports: dict[str, dict[str, Any]] = {}
         # virtual time, shared with the callback thread that answers clock/done
@@ -406,6 +407,10 @@ class Supervisor:
                 for kind, h in delays.items()
                 if h.n
             }
+            # how far behind the wall clock the run fell: every role's every step, against
+            # the instant it was due (what --speed must leave room for)
+            if "step_lag" in summary["delays"]:
+                summary["lag"] = dict(summary["delays"]["step_lag"])
         return summary
 
     def _wait_realtime(self, wall0: float) -> tuple[float, str | None]:
@@ -442,11 +447,13 @@ class Supervisor:
                     self.refused += 1
                     continue
                 self.tx_so_far[role] = int(o.get("tx", 0))  # also for a loss report
+                if finite(o.get("lag")):  # how late the role's last step was (wall s)
+                    self.lag_now[role] = max(0.0, float(o["lag"]))
                 if role == "plant" and self.progress is not None:
                     self.progress(
                         float(o["t"]),
                         sum(v for k, v in self.tx_so_far.items() if k.startswith("sensor/")),
-                        max(0.0, now - float(o["t"])),
+                        max(self.lag_now.values(), default=0.0),
                     )
 
     def wait_logger(self, timeout: float = LOGGER_WAIT) -> dict[str, Any]:
