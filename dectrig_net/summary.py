@@ -163,9 +163,10 @@ def format_human(s: dict[str, Any]) -> str:
             f"{last['time']:.3f} s: w = {_fmt_list(last['w'], '.4f')}, "
             f"T = {_fmt_list([1e3 * t for t in last['T']], '.2f')} ms)"
         )
-    links = {k: v for k, v in s.get("links", {}).items() if v["sent"]}
+    links = s.get("links", {})
     if many:  # one row for all the sensors' links of each kind
         links = _pooled_links(links)
+    links = {k: v for k, v in links.items() if v["sent"]}
     if links:
         lines += [
             "",
@@ -207,10 +208,12 @@ def _pooled_links(links: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]
     """``a/1`` .. ``a/N`` pooled into ``a/1-N`` (sums; means weighted by deliveries)."""
     out: dict[str, dict[str, Any]] = {}
     groups: dict[str, list[dict[str, Any]]] = {}
+    last: dict[str, int] = {}
     for name, v in links.items():
         head, index = _sensor_link_key(name)
         if index:
             groups.setdefault(head, []).append(v)
+            last[head] = max(last.get(head, 0), index)
         else:
             out[name] = v
     for head, vs in groups.items():
@@ -221,7 +224,7 @@ def _pooled_links(links: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]
                 return None
             return sum(v[key] * v["delivered"] for v in vs) / d
 
-        out[f"{head}/1-{len(vs)}"] = {
+        out[f"{head}/1-{last[head]}"] = {
             "sent": sum(v["sent"] for v in vs),
             "delivered": delivered,
             "dropped": sum(v["dropped"] for v in vs),

@@ -1,0 +1,162 @@
+"""Issue 11: the scalable scenario family and the testbed at 32 (and 64) sensors.
+
+The networked tests start 35 processes (router, plant, controller, 32 sensors) on a
+small machine: they run a few tenths of a plant second (about 1000 transmissions at
+32 sensors, enough to exercise every sensor several times and every ordering of the
+coordination), with generous timeouts because start-up alone takes many seconds.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import assert_same_run, dectrig
+from test_network import (
+    INSTANT_TOL,
+    assert_nothing_left,
+    networked,
+    run_id_of,
+    start_launcher,
+    wait_for_children,
+)
+
+from dectrig_net.design import compute_design
+from dectrig_net.engine import simulate
+from dectrig_net.roles import prepare
+from dectrig_net.scenario import (
+    ScenarioError,
+    apply_overrides,
+    build_system,
+    load_scenario,
+    loads_scenario,
+    to_toml,
+)
+from dectrig_net.summary import format_human
+
+
+def oscillators(count: int, *more: str) -> Any:
+    return apply_overrides(load_scenario("oscillators"), [f"system.count={count}", *more])
+
+
+# --------------------------------------------------------------------------------------
+# the family
+# --------------------------------------------------------------------------------------
+
+
+def test_count_sets_the_size_and_the_defaults_follow() -> None:
+    base = load_scenario("oscillators")
+    assert base.system.kind == "oscillators" and base.n == 8
+    s = oscillators(16)
+    assert s.n == 32 and len(s.design.theta) == 32 and len(s.initial.x0) == 32
+    assert s.design.theta == [1.0 / 32] * 32
+    assert loads_scenario(to_toml(s)) == s  # `dectrig show` prints it resolved
+    # back down again: the generated values follow, they are not stuck at 32
+    assert apply_overrides(s, ["system.count=3"]).n == 6
+
+
+def test_the_chain_is_the_documented_equations() -> None:
+    s = oscillators(5, "system.stiffness=1.5", "system.coupling=0.3", "system.damping=0.1")
+    A = np.array(s.system.A)
+    # oscillator 3 (0-based 2), velocity row: two neighbours
+    v = 5
+    assert A[v, 4] == pytest.approx(-1.5 - 2 * 0.3) and A[v, v] == pytest.approx(-0.1)
+    assert A[v, 2] == A[v, 6] == pytest.approx(0.3) and A[4, 5] == 1.0
+    # chain ends have one neighbour
+    assert A[1, 0] == pytest.approx(-1.5 - 0.3) and A[9, 8] == pytest.approx(-1.5 - 0.3)
+    # In modal coordinates every mode is s^2 + (damping + kd) s + (stiffness + kp + ...): a
+    # chain of underdamped modes all have real part -(damping + kd) / 2 = -1.05.
+    sys_ = build_system(s)
+    eig = np.linalg.eigvals(sys_.A + sys_.B @ sys_.K)
+    np.testing.assert_allclose(eig.real, -(0.1 + 2.0) / 2, atol=1e-9)
+
+
+@pytest.mark.parametrize("count", [1, 2, 4, 8, 16, 32])
+def test_dwell_times_stay_usable_up_to_64_states(count: int) -> None:
+    s = oscillators(count)
+    assert len(set(s.design.theta)) == 1  # equal theta_i
+    T = compute_design(build_system(s), s.design.c).T
+    assert T.size == 2 * count and T.min() >= 1e-3, T.min()
+
+
+def test_bad_family_keys_are_one_line_errors() -> None:
+    with pytest.raises(ScenarioError, match=r"system\.count.*\[1, 32\]"):
+        oscillators(33)
+    with pytest.raises(ScenarioError, match=r"system\.A.*generates"):
+        oscillators(2, "system.A=[[1.0]]")
+    with pytest.raises(ScenarioError, match=r"initial\.x0.*expected 8 values"):
+        oscillators(4, "initial.x0=[1.0, 2.0]")
+    with pytest.raises(ScenarioError, match=r"system\.count.*only with a family"):
+        apply_overrides(load_scenario("batch-reactor"), ["system.count=3"])
+    proc = dectrig("show", "oscillators", "--set", "system.count=0")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert proc.stderr.startswith("error: system.count")
+
+
+def test_show_and_design_take_the_count() -> None:
+    proc = dectrig("design", "oscillators", "--set", "system.count=32", "--json", check=True)
+    T = json.loads(proc.stdout)["T"]
+    assert len(T) == 64 and min(T) >= 1e-3
+    shown = dectrig("show", "oscillators", "--set", "system.count=16", check=True).stdout
+    assert loads_scenario(shown).n == 32
+
+
+def test_human_summary_is_condensed_at_64_sensors() -> None:
+    s = oscillators(32, "run.duration=0.05")
+    summary = simulate(prepare(s))
+    text = format_human(summary)
+    lines = text.splitlines()
+    assert len(lines) < 30, text
+    assert "64 sensors" in text and "--json" in text and "sensor_to_controller/1-64" in text
+    total = sum(e["transmissions"] for e in summary["sensors"])
+    assert f"(total {total})" in text
+    busiest = max(summary["sensors"], key=lambda e: (e["transmissions"], e["index"]))
+    assert any(line.split()[:1] == [str(busiest["index"])] for line in lines)
+    # small runs keep the full table
+    small = format_human(simulate(prepare(oscillators(2, "run.duration=0.05")))).splitlines()
+    assert all(any(line.split()[:1] == [str(i)] for line in small) for i in range(1, 5))
+    assert not any("/1-" in line for line in small)
+
+
+# --------------------------------------------------------------------------------------
+# the testbed at 32 sensors
+# --------------------------------------------------------------------------------------
+
+SCALE_ARGS = ("oscillators", "--set", "system.count=16", "--duration", "0.3")
+SCALE_PROCS = 35  # router, plant, controller, 32 sensors
+
+
+@pytest.mark.timeout(600)
+def test_virtual_run_at_32_sensors_equals_simulate_and_leaves_nothing() -> None:
+    launcher = start_launcher(*SCALE_ARGS)
+    try:
+        kids = wait_for_children(launcher.pid, SCALE_PROCS, timeout=240.0)
+        out, err = launcher.communicate(timeout=500)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, err
+    got = json.loads(out)
+    ref = simulate(prepare(oscillators(16), duration=0.3))
+    assert len(got["sensors"]) == 32 and sum(e["transmissions"] for e in ref["sensors"]) > 500
+    assert_same_run(got, ref, tol=INSTANT_TOL)
+    assert [e["times"] for e in got["sensors"]] == [e["times"] for e in ref["sensors"]]
+    assert len(set(kids)) == SCALE_PROCS
+    assert_nothing_left(list(kids), run_id_of(kids), timeout=15.0)
+
+
+@pytest.mark.timeout(600)
+def test_realtime_at_32_sensors_at_reduced_speed_keeps_every_dwell_time() -> None:
+    got = networked(*SCALE_ARGS, "--clock", "realtime", "--speed", "0.1", timeout=500.0)
+    assert got["clock"] == "realtime" and got["stopped"] is None
+    assert len(got["sensors"]) == 32
+    for s in got["sensors"]:
+        assert s["transmissions"] >= 1
+        d = np.diff(s["times"])
+        assert np.all(d >= s["T"]), (s["index"], float(d.min()), s["T"])
+    # the lag figure: every role's steps, in wall seconds, against their due instants
+    lag = got["lag"]
+    assert lag["n"] > 32 and 0.0 <= lag["p50"] <= lag["p99"] <= lag["max"] < 60.0
