@@ -38,7 +38,7 @@ from dectrig_net.scenario import (
     to_toml,
 )
 
-BUILTINS = ["batch-reactor", "nonlinear", "nonlinear-updates"]
+BUILTINS = ["batch-reactor", "nonlinear", "nonlinear-updates", "oscillators"]
 
 Doc = dict[str, object]
 
