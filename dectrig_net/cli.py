@@ -311,6 +311,35 @@ def _progress_printer(enabled: bool) -> Any:
     return show
 
 
+def _apply_role_wait(seconds: float | None) -> None:
+    """--role-wait, passed on as DECTRIG_ROLE_WAIT (the supervisor reads it); a malformed
+    variable is refused here, before anything starts."""
+    import os
+
+    from dectrig_net.faults import ROLE_WAIT_ENV, role_wait_override
+
+    if seconds is not None:
+        try:
+            role_wait_override(repr(seconds))
+        except ValueError as exc:
+            raise fail(f"--role-wait: {exc}") from None
+        os.environ[ROLE_WAIT_ENV] = repr(seconds)
+    try:
+        role_wait_override(os.environ.get(ROLE_WAIT_ENV))
+    except ValueError as exc:
+        raise fail(f"{ROLE_WAIT_ENV}: {exc}") from None
+
+
+def _check_host(processes: int) -> None:
+    """Refuse, before anything starts, a run this machine cannot host."""
+    from dectrig_net.capacity import prepare_host
+    from dectrig_net.launcher import can_fork
+
+    found = prepare_host(processes, forked=can_fork())
+    if found is not None:
+        raise fail(f"this machine cannot host the run: {found}")
+
+
 @app.command()
 def run(
     scenario: ScenarioArg,
@@ -346,6 +375,14 @@ def run(
         str | None,
         typer.Option("--run-id", help="The run's id (zenoh namespace); default: a random one"),
     ] = None,
+    role_wait: Annotated[
+        float | None,
+        typer.Option(
+            "--role-wait",
+            help="Seconds to wait for every role to come up (default: 15 + 1 per process, "
+            "longer while roles are still arriving; also DECTRIG_ROLE_WAIT)",
+        ),
+    ] = None,
 ) -> None:
     """Run the testbed: a zenoh router and one OS process per role."""
     from dectrig_net.faults import RunAborted, install_signal_handlers
@@ -371,7 +408,9 @@ def run(
             check_run_id(run_id)
         except TransportError as exc:
             raise fail(f"--run-id: {exc}") from None
+    _apply_role_wait(role_wait)
     setup = _setup(scenario, seed, duration, set_)
+    _check_host(setup.n + 4 + (0 if no_viz else 1))  # roles, router, launcher, logger
     _warn_if_long(setup, "run")
     logger_args = None
     viewer_argv = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 from typing import Any
 
@@ -31,11 +32,47 @@ def step_timeout(lease: float) -> float:
     return max(3.0 * lease, 5.0)
 
 
+ROLE_WAIT_ENV = "DECTRIG_ROLE_WAIT"  # seconds: overrides role_wait (`dectrig run --role-wait`)
+ROLE_WAIT_MAX = 3600.0
+
+
+def role_wait_override(text: str | None) -> float | None:
+    """The wait set in ``DECTRIG_ROLE_WAIT`` (None: unset); ValueError if malformed."""
+    if text is None or not text.strip():
+        return None
+    value = float(text)
+    if not 1.0 <= value <= ROLE_WAIT_MAX:  # also rejects nan
+        raise ValueError(f"expected seconds in [1, {ROLE_WAIT_MAX:.0f}], got {text!r}")
+    return value
+
+
 def role_wait(processes: int) -> float:
     """How long the supervisor waits for every process of a run to come up: Python
     processes importing numpy and zenoh on a small machine take long, and many of them
-    share its cores, so the wait grows with their number."""
-    return 15.0 + 1.0 * processes
+    share its cores, so the wait grows with their number. ``DECTRIG_ROLE_WAIT``
+    (seconds) replaces it; the supervisor also keeps waiting, up to twice as long, while
+    roles are still arriving (see Supervisor.wait_for_roles)."""
+    try:
+        chosen = role_wait_override(os.environ.get(ROLE_WAIT_ENV))
+    except ValueError:
+        chosen = None  # the CLI refuses a malformed value before anything starts
+    return chosen if chosen is not None else 15.0 + 1.0 * processes
+
+
+def role_list(names: list[str]) -> str:
+    """``sensor/3-5, sensor/9, plant``: many sensors in ranges, so that a message about
+    64 of them stays one readable line."""
+    sensors = sorted(int(n.split("/")[1]) for n in names if n.startswith("sensor/"))
+    others = sorted(n for n in names if not n.startswith("sensor/"))
+    parts: list[str] = []
+    i = 0
+    while i < len(sensors):
+        j = i
+        while j + 1 < len(sensors) and sensors[j + 1] == sensors[j] + 1:
+            j += 1
+        parts.append(f"sensor/{sensors[i]}" if i == j else f"sensor/{sensors[i]}-{sensors[j]}")
+        i = j + 1
+    return ", ".join([*others, *parts])
 
 
 def install_signal_handlers() -> None:

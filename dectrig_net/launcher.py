@@ -45,6 +45,7 @@ from dectrig_net.transport import RUN_KEY_ENV, open_router
 
 ROUTER_START_TIMEOUT = 10.0
 SHUTDOWN_GRACE = 2.0
+DIRECT_ENV = "DECTRIG_DIRECT"  # "1"/"0": direct peer links or not, whatever the size
 SPAWN_ENV = "DECTRIG_SPAWN"  # "1": never fork, start every child as a fresh interpreter
 
 
@@ -303,6 +304,21 @@ def start_router(group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE)
     return result[0]
 
 
+# Direct links make every process a zenoh peer connected to every other one: n^2 / 2
+# TCP connections opened at once. At 64 sensors (68 processes, ~2300 connections) on a
+# loaded 2-core machine some of them never came up and messages over them were lost
+# (a superstep granted to 25 roles never answered); through the router it is 68. Above
+# this many sensors, a run goes through the router (two hops, but it starts and runs).
+DIRECT_MAX_SENSORS = 32
+
+
+def direct_links(sensors: int) -> bool:
+    override = os.environ.get(DIRECT_ENV)
+    if override in ("0", "1"):
+        return override == "1"
+    return sensors <= DIRECT_MAX_SENSORS
+
+
 @dataclass
 class Launch:
     setup: Setup
@@ -325,6 +341,13 @@ class Launch:
     on_router: Callable[[str, str], None] | None = None
     # argv of a process that lives as long as the run beside the roles (the web viewer).
     viewer_argv: list[str] | None = None
+    # Direct peer links (one hop) or everything through the router; None: decided by
+    # the number of roles (see direct_links).
+    direct: bool | None = None
+
+    @property
+    def _direct(self) -> bool:
+        return direct_links(self.setup.n) if self.direct is None else self.direct
 
     def _diagnose(self, first: str) -> dict[str, str]:
         states = self.group.diagnose(first)
@@ -340,7 +363,9 @@ class Launch:
         return states
 
     def _role_main(self, name: str, endpoint: str) -> Callable[[], int]:
-        return lambda: run_role(self.setup, name, endpoint, self.run_id, self.lease, direct=True)
+        return lambda: run_role(self.setup, name, endpoint, self.run_id, self.lease,
+                                direct=self._direct,
+                                echo_abort=False)
 
     def _logger_main(self, endpoint: str) -> Callable[[], int]:
         def main() -> int:
@@ -349,7 +374,7 @@ class Launch:
 
             record, serve, port = parse_logger_args(self.logger_args or [])
             return run_logger(self.setup, endpoint, self.run_id, record=record, serve=serve,
-                              port=port, direct=True)
+                              port=port, direct=self._direct)
 
         return main
 
@@ -378,7 +403,7 @@ class Launch:
             # Every process reads the same fully resolved scenario (CLI overrides included).
             scenario_file.write_text(to_toml(self.setup.scenario))
             common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed),
-                      "--direct"]
+                      *(["--direct"] if self._direct else [])]
             try:
                 endpoint = start_router(self.group, self.listen, self.lease)
                 mark("router", "launcher")
@@ -422,7 +447,7 @@ class Launch:
                     lease=self.lease,
                     diagnose=self._diagnose,
                     key=self.run_key,
-                    direct=True,
+                    direct=self._direct,
                 )
                 mark("supervised", "launcher")
                 return self.summary

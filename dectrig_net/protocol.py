@@ -327,6 +327,11 @@ class Coordinator:
             forward = {n: self._expected[n] for n in self.names}
         return Grant(self.step_no, t, active, {n: self._expected[n] for n in active}, forward)
 
+    @property
+    def waiting(self) -> list[str]:
+        """Who has not yet reported the current superstep (for a timeout's message)."""
+        return sorted(self._waiting)
+
     def done(self, d: Done) -> None:
         if d.name not in self._waiting or d.step != self.step_no:
             raise RuntimeError(f"unexpected report from {d.name} for step {d.step}")

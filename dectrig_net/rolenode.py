@@ -61,6 +61,9 @@ def link_in(name: str, env: Envelope) -> str | None:
     return None
 
 
+ABORTED = "aborted by the supervisor"
+
+
 class RoleNode:
     def __init__(self, setup: Setup, name: str, bus: Bus, lease: float = DEFAULT_LEASE) -> None:
         self.setup = setup
@@ -178,7 +181,7 @@ class RoleNode:
                 reason = o.get("reason")
                 why = f": {reason}" if isinstance(reason, str) and reason else ""
                 when = "" if self.start is not None else " before start"
-                self._fail(f"aborted by the supervisor{when}{why}"[:500])
+                self._fail(f"{ABORTED}{when}{why}"[:500])
 
     def _on_presence(self, msg: Inbound) -> None:
         if str(msg.body).startswith("DELETE"):
@@ -363,8 +366,9 @@ class RoleNode:
                 wait = step_timeout(self.lease)
                 while not self.done.wait(0.5):
                     if time.monotonic() - self.activity > wait:
-                        self._fail(f"{self.name}: no message from the supervisor for "
-                                   f"{wait:.0f} s")
+                        with self.lock:  # _fail notifies the condition: it must hold it
+                            self._fail(f"{self.name}: no message from the supervisor for "
+                                       f"{wait:.0f} s")
         if self.failure is not None:
             raise RunAborted(self.failure)
 
@@ -376,8 +380,11 @@ def run_role(
     run_id: str,
     lease: float = DEFAULT_LEASE,
     direct: bool = False,
+    echo_abort: bool = True,
 ) -> int:
-    """Entry point of ``dectrig plant|controller|sensor``."""
+    """Entry point of ``dectrig plant|controller|sensor``. ``echo_abort=False``: a role
+    the launcher forked stays silent when the supervisor aborts the run (the launcher
+    says why, once, instead of every one of 64 sensors repeating it)."""
     install_signal_handlers()
     try:
         bus = Bus(connect, run_id, name=name, key=run_key(),
@@ -390,7 +397,8 @@ def run_role(
         time.sleep(0.05)  # let the last publications leave before closing
         return 0
     except RunAborted as exc:
-        say(f"dectrig {name}: {exc}")
+        if echo_abort or not str(exc).startswith(ABORTED):
+            say(f"dectrig {name}: {exc}")
         return 1
     finally:
         bus.close()

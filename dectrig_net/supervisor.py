@@ -21,8 +21,10 @@ from dectrig_net.engine import summarize
 from dectrig_net.faults import (
     DEFAULT_LEASE,
     LOGGER_WAIT,
+    ROLE_WAIT_ENV,
     RoleLost,
     RunAborted,
+    role_list,
     role_wait,
     step_timeout,
 )
@@ -31,6 +33,9 @@ from dectrig_net.roles import Setup, role_names
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, run_key
 from dectrig_net.wire import DONE_KEY, count, done_from_wire, grant_key, grant_to_wire
+
+# the wait for roles goes on past its time while one came up less than this long ago (s)
+ARRIVING = 5.0
 
 
 class Supervisor:
@@ -117,14 +122,25 @@ class Supervisor:
         return [*self.names, "logger"] if self.with_logger else list(self.names)
 
     def wait_for_roles(self, timeout: float | None = None) -> None:
+        """Until every role is up. Past ``timeout`` the wait goes on, up to twice as long,
+        as long as some role came up in the last ARRIVING s: a busy machine that is still
+        starting them is slow, not broken."""
         timeout = role_wait(len(self._waited())) if timeout is None else timeout
-        deadline = time.monotonic() + timeout
+        t0 = time.monotonic()
+        deadline, last_arrival, seen = t0 + timeout, t0, len(self.alive)
         while set(self._waited()) - self.alive:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                missing = ", ".join(sorted(set(self._waited()) - self.alive))
-                raise RunAborted(f"these roles did not come up within {timeout:.0f} s: {missing}")
-            msg = self.bus.get(min(left, 0.1))
+            now = time.monotonic()
+            if len(self.alive) != seen:
+                seen, last_arrival = len(self.alive), now
+            arriving = now - last_arrival < ARRIVING and now < t0 + 2 * timeout
+            if now >= deadline and not arriving:
+                missing = sorted(set(self._waited()) - self.alive)
+                raise RunAborted(
+                    f"{len(missing)} of {len(self._waited())} roles did not come up within "
+                    f"{now - t0:.0f} s, still starting: {role_list(missing)} (wait longer "
+                    f"with --role-wait SECONDS or {ROLE_WAIT_ENV})"
+                )
+            msg = self.bus.get(0.1)
             if msg is not None and msg.key == "@alive":
                 self._presence(msg, 0.0)
 
@@ -132,7 +148,8 @@ class Supervisor:
         """Ask until every role says its publishers are matched, and ours are too."""
         timeout = role_wait(len(self._waited())) if timeout is None else timeout
         ready: set[str] = set()
-        deadline = time.monotonic() + timeout
+        t0 = time.monotonic()
+        deadline, last_arrival, seen = t0 + timeout, t0, 0
         last = 0.0
         while True:
             ours = all(self.bus.matched(grant_key(n)) for n in self.names) and self.bus.matched(
@@ -140,9 +157,16 @@ class Supervisor:
             )
             if ours and ready >= set(self._waited()):
                 return
-            if time.monotonic() > deadline:
-                missing = ", ".join(sorted(set(self._waited()) - ready)) or "the supervisor"
-                raise RunAborted(f"not connected within {timeout:.0f} s: {missing}")
+            now = time.monotonic()
+            if len(ready) != seen:
+                seen, last_arrival = len(ready), now
+            arriving = now - last_arrival < ARRIVING and now < t0 + 2 * timeout
+            if now > deadline and not arriving:
+                missing = role_list(sorted(set(self._waited()) - ready)) or "the supervisor"
+                raise RunAborted(
+                    f"not connected within {now - t0:.0f} s: {missing} (wait longer with "
+                    f"--role-wait SECONDS or {ROLE_WAIT_ENV})"
+                )
             if time.monotonic() - last > 0.1:
                 last = time.monotonic()
                 self.bus.publish("ctl/prepare", {"logger": self.with_logger})
@@ -314,9 +338,10 @@ class Supervisor:
             self._check_lost(coord.t)
             self._check_router(coord.t)
             if time.monotonic() - self.progress_at > timeout:
+                silent = role_list(coord.waiting)
                 raise RunAborted(
                     f"no answer to superstep {coord.step_no} (t = {coord.t}) within "
-                    f"{timeout:.0f} s"
+                    f"{timeout:.0f} s" + (f" from {silent}" if silent else "")
                 )
             if self.progress is not None and time.monotonic() - last_progress > 0.2:
                 last_progress = time.monotonic()

@@ -160,3 +160,65 @@ def test_realtime_at_32_sensors_at_reduced_speed_keeps_every_dwell_time() -> Non
     # the lag figure: every role's steps, in wall seconds, against their due instants
     lag = got["lag"]
     assert lag["n"] > 32 and 0.0 <= lag["p50"] <= lag["p99"] <= lag["max"] < 60.0
+
+
+# --------------------------------------------------------------------------------------
+# start-up at scale: the host check, the wait for roles
+# --------------------------------------------------------------------------------------
+
+
+def test_role_list_condenses_sensor_ranges() -> None:
+    from dectrig_net.faults import role_list
+
+    names = ["sensor/10", "plant", "sensor/2", "sensor/3", "sensor/4", "sensor/9", "controller"]
+    assert role_list(names) == "controller, plant, sensor/2-4, sensor/9-10"
+    assert role_list([]) == ""
+
+
+def test_role_wait_is_configurable(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dectrig_net.faults import ROLE_WAIT_ENV, role_wait, role_wait_override
+
+    monkeypatch.delenv(ROLE_WAIT_ENV, raising=False)
+    assert role_wait(68) == 15.0 + 68
+    monkeypatch.setenv(ROLE_WAIT_ENV, "200")
+    assert role_wait(68) == 200.0
+    for bad in ("0", "nan", "abc", "1e9"):
+        with pytest.raises(ValueError):
+            role_wait_override(bad)
+
+
+def test_host_check_names_the_limit() -> None:
+    from dectrig_net.capacity import Host, fds_needed, problem
+
+    roomy = Host(nofile_soft=1024, nofile_hard=1 << 20, nproc=None, tasks=0,
+                 mem_available=64 << 30)
+    assert problem(68, roomy) is None
+    few_files = Host(nofile_soft=256, nofile_hard=256, nproc=None, tasks=0, mem_available=None)
+    text = problem(68, few_files)
+    assert text is not None and "open files" in text and str(fds_needed(68)) in text
+    assert problem(20, few_files) is None  # 64 + 6 * 20 = 184 fit
+    tasks = Host(nofile_soft=4096, nofile_hard=4096, nproc=1000, tasks=900, mem_available=None)
+    assert "threads" in (problem(68, tasks) or "")
+    memory = Host(nofile_soft=4096, nofile_hard=4096, nproc=None, tasks=0,
+                  mem_available=500 << 20)
+    assert "memory" in (problem(68, memory) or "")
+    assert problem(10, memory) is None
+
+
+@pytest.mark.timeout(120)
+def test_run_the_machine_cannot_host_is_refused_before_the_start() -> None:
+    import subprocess
+    import sys
+
+    cmd = (f"ulimit -n 200 && exec {sys.executable} -m dectrig_net run oscillators "
+           "--set system.count=32 --duration 0.01 --no-viz")
+    proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=100)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: this machine")
+    assert "open files" in proc.stderr and "router" not in proc.stderr
+
+
+@pytest.mark.timeout(120)
+def test_bad_role_wait_is_refused() -> None:
+    proc = dectrig("run", "oscillators", "--role-wait", "0", "--no-viz")
+    assert proc.returncode == 2 and proc.stderr.startswith("error: --role-wait")
