@@ -190,8 +190,8 @@ def png_size(path: Path) -> tuple[int, int]:
     return int(w), int(h)
 
 
-@pytest.mark.timeout(180)
-def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path: Path) -> None:
+def headless_screenshot(rrd: Path, tmp_path: Path) -> tuple[Any, Path]:
+    """The headless viewer's state and a screenshot of ``rrd`` (skips without lavapipe)."""
     icd = next((p for p in LVP_ICDS if p.exists()), None)
     if icd is None:
         pytest.skip("no Vulkan software rasterizer: install mesa-vulkan-drivers (lavapipe), "
@@ -200,7 +200,6 @@ def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path
 
     from viz.sinks import free_loopback_port
 
-    _, rrd = batch
     port = free_loopback_port()
     log = (tmp_path / "viewer.log").open("w")
     viewer = subprocess.Popen(
@@ -239,8 +238,10 @@ def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path
             os.killpg(viewer.pid, signal.SIGKILL)
             viewer.wait()
         log.close()
-    names = {v.name for v in state.views}
-    assert {"(a) V(x(t))", "(b) dV/dt", "(c) inter-transmission times"} <= names
+    return state, shot
+
+
+def assert_screenshot_has_data(state: Any, shot: Path) -> None:
     problems = [(v.name, r.severity, r.summary) for v in state.views for r in v.reports
                 if r.severity.lower() in ("error", "warning")]
     assert not problems, problems
@@ -257,6 +258,33 @@ def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path
     for rgb in (schema.color(1), schema.color(2)):
         near = np.all(np.abs(img.astype(int) - np.array(rgb)) < 30, axis=-1)
         assert int(near.sum()) > 200, f"hardly any pixels of series colour {rgb}"
+
+
+@pytest.mark.timeout(180)
+def test_headless_viewer_screenshot(batch: tuple[dict[str, Any], Path], tmp_path: Path) -> None:
+    state, shot = headless_screenshot(batch[1], tmp_path)
+    names = {v.name for v in state.views}
+    assert {"(a) V(x(t))", "(b) dV/dt", "(c) inter-transmission times"} <= names
+    assert_screenshot_has_data(state, shot)
+
+
+@pytest.mark.timeout(600)
+def test_headless_viewer_screenshot_at_32_sensors(tmp_path: Path) -> None:
+    """Issue 11: the default layout at 32 sensors: one raster for all of them, the
+    per-sensor intervals in tabs of 16, every view without errors, data on screen."""
+    if not any(p.exists() for p in LVP_ICDS):
+        pytest.skip("no Vulkan software rasterizer: install mesa-vulkan-drivers (lavapipe)")
+    rrd = tmp_path / "osc32.rrd"
+    cp = dectrig("run", "oscillators", "--set", "system.count=16", "--duration", "0.3",
+                 "--json", "--record", str(rrd), timeout=500)
+    assert cp.returncode == 0, cp.stderr
+    state, shot = headless_screenshot(rrd, tmp_path)
+    names = [v.name for v in state.views]
+    assert "transmissions (event raster)" in names
+    assert {"(c) inter-transmission times, sensors 1-16",
+            "(c) inter-transmission times, sensors 17-32"} <= set(names)
+    assert len(names) < 20, names  # no wall of per-sensor panels
+    assert_screenshot_has_data(state, shot)
 
 
 # -- 5. no telemetry lost in virtual time ----------------------------------------------------

@@ -13,6 +13,15 @@ import rerun.blueprint as rrb
 
 from viz import schema
 
+# Above this many sensors the per-sensor series of (c) are split into tabs of this many
+# (64 curves in one plot are a blur; the event raster keeps all sensors in one view).
+GROUP = 16
+
+
+def sensor_groups(n: int) -> list[tuple[int, int]]:
+    """1-based inclusive ranges of sensors: one range up to GROUP sensors, else GROUP each."""
+    return [(lo, min(lo + GROUP - 1, n)) for lo in range(1, n + 1, GROUP)]
+
 
 def default_blueprint(n: int, updates: bool) -> rrb.Blueprint:
     linked = rrb.TimeAxis(link="LinkToGlobal")
@@ -21,12 +30,19 @@ def default_blueprint(n: int, updates: bool) -> rrb.Blueprint:
         kwargs = {} if contents is None else {"contents": contents}
         return rrb.TimeSeriesView(name=name, origin=origin, axis_x=linked, **kwargs)
 
+    def intervals(n: int) -> rrb.TimeSeriesView | rrb.Tabs:
+        # Explicit entity lists: an entity filter's wildcard only works as a trailing /**.
+        views = [
+            ts("(c) inter-transmission times" + ("" if n <= GROUP else f", sensors {lo}-{hi}"),
+               schema.SENSORS, [f"+ {schema.sensor_interval(i)}" for i in range(lo, hi + 1)])
+            for lo, hi in sensor_groups(n)
+        ]
+        return views[0] if len(views) == 1 else rrb.Tabs(*views)
+
     left = rrb.Vertical(
         rrb.Horizontal(ts("(a) V(x(t))", schema.V), ts("(a) log10 V(x(t))", schema.LOG_V)),
         ts("(b) dV/dt", schema.DV),
-        # Explicit entity lists: an entity filter's wildcard only works as a trailing /**.
-        ts("(c) inter-transmission times", schema.SENSORS,
-           [f"+ {schema.sensor_interval(i)}" for i in range(1, n + 1)]),
+        intervals(n),
         rrb.Spatial2DView(name="(d) D(T, t): share of inter-transmission times <= T",
                           origin=schema.CDF_ROOT),
     )

@@ -23,6 +23,7 @@ import numpy as np
 WIDTH = 160.0
 HEIGHT = 90.0
 TEXT_GAP = 12.0  # plot units between rows of text
+LEGEND_COLUMN = 48.0  # plot units between columns of the legend ("sensor 64" fits)
 
 
 def intervals(times: Sequence[float], t_int: float | None = None) -> np.ndarray:
@@ -103,6 +104,9 @@ def plot(per_sensor: dict[int, np.ndarray]) -> Plot:
     labels.append("inter-transmission time T")
     # No title inside the plot: it would sit on the curves' 100 % line in a small view;
     # the view's name says what the y axis is.
-    # The legend: a column right of the plot, clear of the curves and the tick labels.
-    legend = np.array([(WIDTH + 26.0, TEXT_GAP * k) for k in range(len(curves))]).reshape(-1, 2)
+    # The legend: columns right of the plot, clear of the curves and the tick labels, each
+    # no taller than the plot (32 sensors in one column ran far below it).
+    rows = int(HEIGHT // TEXT_GAP) + 1
+    legend = np.array([(WIDTH + 26.0 + LEGEND_COLUMN * (k // rows), TEXT_GAP * (k % rows))
+                       for k in range(len(curves))]).reshape(-1, 2)
     return Plot(curves, frame, np.array(positions), labels, x_max, legend)
