@@ -364,8 +364,7 @@ class Launch:
 
     def _role_main(self, name: str, endpoint: str) -> Callable[[], int]:
         return lambda: run_role(self.setup, name, endpoint, self.run_id, self.lease,
-                                direct=self._direct,
-                                echo_abort=False)
+                                direct=self._direct)
 
     def _logger_main(self, endpoint: str) -> Callable[[], int]:
         def main() -> int:

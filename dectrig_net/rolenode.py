@@ -61,9 +61,6 @@ def link_in(name: str, env: Envelope) -> str | None:
     return None
 
 
-ABORTED = "aborted by the supervisor"
-
-
 class RoleNode:
     def __init__(self, setup: Setup, name: str, bus: Bus, lease: float = DEFAULT_LEASE) -> None:
         self.setup = setup
@@ -181,7 +178,7 @@ class RoleNode:
                 reason = o.get("reason")
                 why = f": {reason}" if isinstance(reason, str) and reason else ""
                 when = "" if self.start is not None else " before start"
-                self._fail(f"{ABORTED}{when}{why}"[:500])
+                self._fail(f"aborted by the supervisor{when}{why}"[:500])
 
     def _on_presence(self, msg: Inbound) -> None:
         if str(msg.body).startswith("DELETE"):
@@ -380,11 +377,8 @@ def run_role(
     run_id: str,
     lease: float = DEFAULT_LEASE,
     direct: bool = False,
-    echo_abort: bool = True,
 ) -> int:
-    """Entry point of ``dectrig plant|controller|sensor``. ``echo_abort=False``: a role
-    the launcher forked stays silent when the supervisor aborts the run (the launcher
-    says why, once, instead of every one of 64 sensors repeating it)."""
+    """Entry point of ``dectrig plant|controller|sensor``."""
     install_signal_handlers()
     try:
         bus = Bus(connect, run_id, name=name, key=run_key(),
@@ -397,8 +391,7 @@ def run_role(
         time.sleep(0.05)  # let the last publications leave before closing
         return 0
     except RunAborted as exc:
-        if echo_abort or not str(exc).startswith(ABORTED):
-            say(f"dectrig {name}: {exc}")
+        say(f"dectrig {name}: {exc}")
         return 1
     finally:
         bus.close()
