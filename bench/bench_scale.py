@@ -18,6 +18,7 @@ The plant duration shrinks as n grows (the transmission rate grows like n and th
 per transmission like n), so that each size costs tens of seconds, not hours.
 
     .venv/bin/python bench/bench_scale.py [--sizes 4,8,16,32,64] [--skip-run-above N]
+    .venv/bin/python bench/bench_scale.py --starts 10   # ten 32-sensor runs in a row
 """
 
 from __future__ import annotations
@@ -146,11 +147,32 @@ def run_row(n: int, tmp: Path) -> dict[str, Any]:
     }
 
 
+def starts(k: int, n: int = 32) -> None:
+    """``k`` short virtual-time runs at ``n`` sensors in a row: do they all start?"""
+    cmd = [sys.executable, "-m", "dectrig_net", "run", "oscillators", "--set",
+           f"system.count={n // 2}", "--duration", "0.02", "--no-viz", "--json", "--quiet"]
+    ok, walls = 0, []
+    for i in range(k):
+        t0 = time.monotonic()
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        walls.append(time.monotonic() - t0)
+        ok += proc.returncode == 0
+        if proc.returncode != 0:
+            print(f"  run {i + 1}: failed: {proc.stderr.strip().splitlines()[-1][:300]}")
+    print(f"{n} sensors, {k} runs in a row: {ok} completed; wall per run (start-up, 0.02 "
+          f"plant s, teardown) median {statistics.median(walls):.1f} s, max {max(walls):.1f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", default="4,8,16,32,64")
     ap.add_argument("--skip-run-above", type=int, default=64)
+    ap.add_argument("--starts", type=int, default=0, help="only: this many 32-sensor runs")
     args = ap.parse_args()
+    if args.starts:
+        print(f"load average at the start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+        starts(args.starts)
+        return
     sizes = [int(s) for s in args.sizes.split(",")]
     for n in sizes:
         if n not in DURATION:
