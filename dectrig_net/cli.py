@@ -153,11 +153,11 @@ def show(scenario: ScenarioArg, set_: SetOpt = None) -> None:
 
 
 @app.command()
-def design(scenario: ScenarioArg, as_json: JsonOpt = False) -> None:
+def design(scenario: ScenarioArg, as_json: JsonOpt = False, set_: SetOpt = None) -> None:
     """The design numbers: P, eigenvalues of the closed loop, w_i, T_i, tau's coefficients."""
     import numpy as np
 
-    setup = _setup(scenario)
+    setup = _setup(scenario, overrides=set_)
     d = setup.design.to_dict()
     if as_json:
         typer.echo(json.dumps(d))
@@ -165,7 +165,12 @@ def design(scenario: ScenarioArg, as_json: JsonOpt = False) -> None:
         return
     np.set_printoptions(precision=5, suppress=False, linewidth=100)
     typer.echo(f"scenario {setup.scenario.name}   level c = {setup.design.c}")
-    typer.echo(f"P =\n{np.array(setup.design.P)}")
+    P = np.array(setup.design.P)
+    if P.ndim == 2 and setup.n > 8:  # a 64 x 64 matrix is unreadable: its spectrum (--json: P)
+        eig_P = np.linalg.eigvalsh(P)
+        typer.echo(f"P: {setup.n} x {setup.n}, eigenvalues in [{eig_P[0]:.5g}, {eig_P[-1]:.5g}]")
+    else:
+        typer.echo(f"P =\n{P}")
     eig = ", ".join(
         f"{z.real:.4f}{z.imag:+.4f}i" if abs(z.imag) > 1e-12 else f"{z.real:.4f}"
         for z in setup.design.eigenvalues
@@ -306,6 +311,35 @@ def _progress_printer(enabled: bool) -> Any:
     return show
 
 
+def _apply_role_wait(seconds: float | None) -> None:
+    """--role-wait, passed on as DECTRIG_ROLE_WAIT (the supervisor reads it); a malformed
+    variable is refused here, before anything starts."""
+    import os
+
+    from dectrig_net.faults import ROLE_WAIT_ENV, role_wait_override
+
+    if seconds is not None:
+        try:
+            role_wait_override(repr(seconds))
+        except ValueError as exc:
+            raise fail(f"--role-wait: {exc}") from None
+        os.environ[ROLE_WAIT_ENV] = repr(seconds)
+    try:
+        role_wait_override(os.environ.get(ROLE_WAIT_ENV))
+    except ValueError as exc:
+        raise fail(f"{ROLE_WAIT_ENV}: {exc}") from None
+
+
+def _check_host(processes: int) -> None:
+    """Refuse, before anything starts, a run this machine cannot host."""
+    from dectrig_net.capacity import prepare_host
+    from dectrig_net.launcher import can_fork
+
+    found = prepare_host(processes, forked=can_fork())
+    if found is not None:
+        raise fail(f"this machine cannot host the run: {found}")
+
+
 @app.command()
 def run(
     scenario: ScenarioArg,
@@ -341,6 +375,14 @@ def run(
         str | None,
         typer.Option("--run-id", help="The run's id (zenoh namespace); default: a random one"),
     ] = None,
+    role_wait: Annotated[
+        float | None,
+        typer.Option(
+            "--role-wait",
+            help="Seconds to wait for every role to come up (default: 15 + 1 per process, "
+            "longer while roles are still arriving; also DECTRIG_ROLE_WAIT)",
+        ),
+    ] = None,
 ) -> None:
     """Run the testbed: a zenoh router and one OS process per role."""
     from dectrig_net.faults import RunAborted, install_signal_handlers
@@ -366,7 +408,9 @@ def run(
             check_run_id(run_id)
         except TransportError as exc:
             raise fail(f"--run-id: {exc}") from None
+    _apply_role_wait(role_wait)
     setup = _setup(scenario, seed, duration, set_)
+    _check_host(setup.n + 4 + (0 if no_viz else 1))  # roles, router, launcher, logger
     _warn_if_long(setup, "run")
     logger_args = None
     viewer_argv = None
