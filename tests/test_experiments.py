@@ -355,10 +355,16 @@ def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) ->
     seeds, duration = 10, 5.0
     args = ["sweep", "batch-reactor", "--grid", "network.sensor_to_controller.latency=lin:0:0.01:8",
             "--seeds", str(seeds), "--set", LOSS, "--duration", str(duration)]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "dectrig_net", *args, "--workers", "2", "-o", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    # A child inherits an ignored SIGINT, and Python then leaves it ignored: start the sweep
+    # as from a terminal, with Ctrl-C live, whatever earlier tests (Dask's processes) left.
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "dectrig_net", *args, "--workers", "2", "-o", str(out)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+    finally:
+        signal.signal(signal.SIGINT, old)
     try:
         deadline = time.monotonic() + 120
         while not out.exists() and time.monotonic() < deadline and proc.poll() is None:
@@ -370,7 +376,7 @@ def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) ->
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, (f"SIGINT was {old!r} in the test process", err)
     assert "partial" in err and "--resume" in err and err.count("\n") == 1
     time.sleep(0.5)
     assert _processes_mentioning(str(out)) == [], "a worker outlived the interrupted sweep"
