@@ -200,6 +200,7 @@ class Bus:
         # verifier's replay windows are shared state
         self._lock = threading.Lock()
         self._send_lock = threading.Lock()  # seal and put in one order per channel
+        self._closed = False  # callbacks may still run while the session closes
 
     @property
     def refused(self) -> int:
@@ -232,7 +233,7 @@ class Bus:
 
         def on_sample(sample: zenoh.Sample) -> None:
             msg = self._admit(sample, limit)
-            if msg is not None:
+            if msg is not None and not self._closed:
                 deliver(msg)
 
         self._keep.append(self.session.declare_subscriber(key, on_sample))
@@ -270,8 +271,11 @@ class Bus:
         return bool(self.declare(key).matching_status.matching)
 
     def publish(self, key: str, obj: Any) -> None:
-        pub = self.declare(key)
+        """Seal and send; after ``close`` (a callback still finishing) nothing is sent."""
         with self._send_lock:
+            if self._closed:
+                return
+            pub = self.declare(key)
             payload = self.sealer.seal(key, encode(obj))
             pub.put(payload)
 
@@ -293,6 +297,8 @@ class Bus:
             return None
 
     def close(self) -> None:
+        with self._send_lock:  # not held while closing: zenoh waits for running callbacks
+            self._closed = True
         try:
             self.session.close()
         except Exception:  # closing twice or after a router loss must not mask the real error
