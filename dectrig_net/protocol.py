@@ -28,7 +28,6 @@ from typing import Any, Protocol
 from dectrig_net.links import Link
 from dectrig_net.segments import Segment
 
-SCHEMA_VERSION = 1
 NETWORK_KINDS = ("segment", "tx", "u", "params")
 
 
@@ -54,34 +53,6 @@ class Envelope:
 
     def order_key(self) -> tuple[float, str, int]:
         return (self.deliver, self.src, self.seq)
-
-    def to_wire(self) -> dict[str, Any]:
-        return {
-            "v": SCHEMA_VERSION,
-            "kind": self.kind,
-            "src": self.src,
-            "dst": self.dst,
-            "seq": self.seq,
-            "sent": self.sent,
-            "deliver": self.deliver,
-            "body": self.body,
-        }
-
-    @staticmethod
-    def from_wire(d: Any) -> Envelope:
-        """Decode defensively: any deviation raises ValueError (the caller counts it)."""
-        if not isinstance(d, dict) or d.get("v") != SCHEMA_VERSION:
-            raise ValueError("wrong schema version")
-        kind, src, dst, seq = d.get("kind"), d.get("src"), d.get("dst"), d.get("seq")
-        sent, deliver, body = d.get("sent"), d.get("deliver"), d.get("body")
-        if kind not in NETWORK_KINDS or not isinstance(src, str) or not isinstance(dst, str):
-            raise ValueError("bad envelope header")
-        if not isinstance(seq, int) or isinstance(seq, bool) or not isinstance(body, dict):
-            raise ValueError("bad envelope header")
-        for v in (sent, deliver):
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                raise ValueError("bad envelope time")
-        return Envelope(kind, src, dst, seq, float(sent), float(deliver), body)
 
 
 class Role(Protocol):

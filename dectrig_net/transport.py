@@ -13,7 +13,6 @@ never exits.
 from __future__ import annotations
 
 import json
-import math
 import os
 import queue
 import re
@@ -320,7 +319,3 @@ def decode(payload: bytes) -> Any:
         return json.loads(payload, parse_constant=reject)
     except RecursionError:  # deeply nested junk
         raise ValueError("nested too deeply") from None
-
-
-def finite_or_none(x: float) -> float | None:
-    return x if math.isfinite(x) else None

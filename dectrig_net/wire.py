@@ -24,8 +24,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from dectrig_net.protocol import SCHEMA_VERSION, Done, Envelope, Grant, finite
+from dectrig_net.protocol import NETWORK_KINDS, Done, Envelope, Grant, finite
 from dectrig_net.segments import Segment
+
+SCHEMA_VERSION = 1  # the "v" of every envelope
 
 
 def net_key(role: str) -> str:
@@ -88,7 +90,7 @@ def envelope_from_wire(d: Any) -> tuple[Envelope, int, dict[str, Any] | None]:
             body = {"segment": Segment.from_wire(body.get("segment"))}  # type: ignore[arg-type]
         except (ValueError, TypeError, KeyError, AttributeError) as exc:
             raise ValueError("bad segment") from exc
-    elif kind not in ("tx", "u", "params"):
+    elif kind not in NETWORK_KINDS:
         raise ValueError("bad envelope kind")
     grant = d.get("grant")
     if grant is not None and not isinstance(grant, dict):
