@@ -10,6 +10,8 @@ knows who sealed it and on which key. On top of that a role admits
 * a grant only from the supervisor on ``clock/grant/<role>``, or passed on by a role
   riding on a message delivered at the granted time (``protocol.passed_on``); steps
   and times only move forward (a repeated step is the same grant passed on twice);
+* messages of accepted proposals (``protocol.Proposal``) only from the supervisor, which
+  hands them on inside a grant; each is checked as if it had come from its source;
 * control messages only from the supervisor.
 
 A sensor dropped after a crash is cut off: of its messages, only those the coordinator
@@ -50,23 +52,29 @@ def sensor_index(name: str) -> int:
 class Admission:
     name: str
     refused: int = 0
-    last_step: int = 0  # the highest superstep granted to this role
-    last_t: float = float("-inf")
+    taken_step: int = 0  # the last superstep this role took
+    taken_t: float = float("-inf")
+    known: dict[int, float] = field(default_factory=dict)  # grants not yet taken: step -> t
     cuts: dict[str, int] = field(default_factory=dict)  # src -> messages of it that count
+
+    def _check(self, env: Envelope) -> None:
+        if env.dst != self.name:
+            raise ValueError("misaddressed")
+        if (role_class(env.src), role_class(env.dst), env.kind) not in ROUTES:
+            raise ValueError("not a route of the topology")
+        if not (0.0 <= env.sent <= env.deliver):
+            raise ValueError("bad times")
+        if env.kind == "tx" and env.body.get("index") != sensor_index(env.src):
+            raise ValueError("a sensor speaks only for itself")
+        validate_body(env)
 
     def envelope(self, sender: str, o: Any) -> tuple[Envelope, int, Grant | None] | None:
         """(envelope, superstep sent in, grant it carries) or None (refused)."""
         try:
             env, step, g = envelope_from_wire(o)
-            if env.dst != self.name or env.src != sender:
+            if env.src != sender:
                 raise ValueError("misaddressed")
-            if (role_class(env.src), role_class(env.dst), env.kind) not in ROUTES:
-                raise ValueError("not a route of the topology")
-            if not (0.0 <= env.sent <= env.deliver):
-                raise ValueError("bad times")
-            if env.kind == "tx" and env.body.get("index") != sensor_index(env.src):
-                raise ValueError("a sensor speaks only for itself")
-            validate_body(env)
+            self._check(env)
             grant = None
             if g is not None:
                 if env.deliver != env.sent:
@@ -83,26 +91,46 @@ class Admission:
         """Sent by a dropped role after its last acknowledged step: it does not count."""
         return env.seq >= self.cuts.get(env.src, 1 << 62)
 
-    def supervisor_grant(self, sender: str, o: Any) -> tuple[Grant, dict[str, int]] | None:
+    def supervisor_grant(
+        self, sender: str, o: Any
+    ) -> tuple[Grant | None, dict[str, int], list[tuple[Envelope, int]]] | None:
+        """(grant or None, cut-offs, relayed messages with their supersteps) or None."""
         if sender != SUPERVISOR or not isinstance(o, dict):
             self.refused += 1
             return None
         try:
-            return grant_from_wire(o, self.name)
-        except (ValueError, TypeError):
+            relayed = []
+            for item in o.get("relay", []):
+                env, step, g = envelope_from_wire(item)
+                if g is not None:
+                    raise ValueError("a relayed message carries no grant")
+                self._check(env)
+                relayed.append((env, step))
+            if "step" not in o:
+                return None, {}, relayed
+            grant, drop = grant_from_wire(o, self.name)
+            return grant, drop, relayed
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError):
             self.refused += 1
             return None
 
     def fresh_grant(self, g: Grant) -> bool | None:
         """True: a new superstep; None: one already granted (passed on again); False:
-        time or step going backwards (refused and counted)."""
-        if g.step == self.last_step and g.t == self.last_t:
+        a step already taken, or times out of order with the steps (refused, counted).
+        Grants may arrive out of order (one passed on may overtake the coordinator's)."""
+        t = self.known.get(g.step)
+        if t is not None and t == g.t:
             return None
-        if g.step <= self.last_step or g.t < self.last_t:
+        ordered = all((s < g.step) == (u <= g.t) or u == g.t for s, u in self.known.items())
+        if t is not None or g.step <= self.taken_step or g.t < self.taken_t or not ordered:
             self.refused += 1
             return False
-        self.last_step, self.last_t = g.step, g.t
+        self.known[g.step] = g.t
         return True
+
+    def took(self, step: int) -> None:
+        """The role took superstep ``step``: earlier grants are stale from now on."""
+        self.taken_step, self.taken_t = step, self.known.pop(step, self.taken_t)
 
     def cut(self, src: str, limit: int) -> bool:
         """Start voiding ``src`` beyond ``limit`` messages; False if it already was."""

@@ -73,6 +73,17 @@ class Link:
         self.stats.latency_max = max(self.stats.latency_max, applied)
         return deliver
 
+    def snapshot(self) -> tuple[object, ...]:
+        """Everything ``transmit`` changes (to step a role ahead and back)."""
+        st = self.stats
+        return (st.sent, st.delivered, st.dropped, st.latency_sum, st.latency_max,
+                self._bad, self._last_delivery, self._rng.bit_generator.state)
+
+    def restore(self, snap: tuple[object, ...]) -> None:
+        st = self.stats
+        (st.sent, st.delivered, st.dropped, st.latency_sum, st.latency_max,  # type: ignore[assignment]
+         self._bad, self._last_delivery, self._rng.bit_generator.state) = snap
+
     def _lost(self, loss: Loss | None) -> bool:
         if loss is None:
             return False

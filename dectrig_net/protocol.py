@@ -22,7 +22,7 @@ zenoh processes execute exactly this, which is why they agree to the bit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 from dectrig_net.links import Link
@@ -118,6 +118,31 @@ class Done:
     sent: dict[str, tuple[int, float]]  # dst -> (count, earliest delivery)
     halt: str | None = None
     transmissions: int = 0
+    # What the role will do at its next superstep if nothing reaches it before
+    # (see ``Proposal``); only sensors propose.
+    ahead: Proposal | None = None
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """A role's next superstep computed ahead: if it is granted ``t`` holding ``expected``
+    messages (nothing new has reached it), its answer is ``done`` and it sends ``sent``.
+
+    Why: a sensor's next transmission is known as soon as its new segment is, so the
+    coordinator can take it from the sensor's answer and hand the transmission to the
+    controller at once, instead of granting the sensor and waiting for it to send (two
+    hops). It is exact because a role changes only by stepping, and its step depends only
+    on t and the messages it holds: the coordinator accepts a proposal only for that very
+    grant, and the role, told so, adopts the state it computed (``RoleRunner.commit``).
+    """
+
+    t: float
+    expected: int
+    done: Done
+    sent: list[Envelope]
+
+    def matches(self, grant: Grant, name: str) -> bool:
+        return grant.t == self.t and grant.expected.get(name) == self.expected
 
 
 @dataclass
@@ -130,6 +155,8 @@ class RoleRunner:
     received: int = 0
     rejected: int = 0  # delivered messages whose body failed validation
     _seq: dict[str, int] = field(default_factory=dict)
+    # the state after a proposed step, until the coordinator decides (``propose``)
+    _proposed: tuple[Any, list[Out]] | None = None
 
     @property
     def name(self) -> str:
@@ -178,6 +205,47 @@ class RoleRunner:
             int(getattr(role, "transmission_count", 0)),
         )
         return sent, obs, done
+
+    def can_propose(self) -> bool:
+        return hasattr(self.role, "snapshot")
+
+    def _snapshot(self) -> Any:
+        links = {d: link.snapshot() for d, link in self.links.items()}
+        return (list(self.inbox), self.received, self.rejected, dict(self._seq), links,
+                self.role.snapshot())  # type: ignore[attr-defined]
+
+    def _restore(self, snap: Any) -> None:
+        inbox, self.received, self.rejected, seq, links, role = snap
+        self.inbox, self._seq = list(inbox), dict(seq)
+        for d, state in links.items():
+            self.links[d].restore(state)
+        self.role.restore(role)  # type: ignore[attr-defined]
+
+    def propose(self) -> Proposal | None:
+        """Step ahead to the role's next event on a copy of its state, keeping the result
+        until ``commit`` or ``discard``; None if the role has no next event."""
+        t = min(self.role.next_time(), self.pending_min())
+        if not math.isfinite(t):
+            return None
+        before = self._snapshot()
+        sent, obs, done = self.step(t)
+        self._proposed = (self._snapshot(), obs)
+        self._restore(before)
+        return Proposal(t, self.received, done, sent)
+
+    def commit(self) -> list[Out]:
+        """The coordinator took the proposal: adopt the state it led to; its observations."""
+        assert self._proposed is not None, "commit without a proposal"
+        state, obs = self._proposed
+        self._restore(state)
+        self._proposed = None
+        return obs
+
+    def discard(self) -> None:
+        self._proposed = None
+
+    def has_proposal(self) -> bool:
+        return self._proposed is not None
 
     def route(self, t: float, outs: list[Out]) -> tuple[list[Envelope], list[Out]]:
         """Pass network messages through their links; observations go aside."""
@@ -228,6 +296,12 @@ class Grant:
     # Only for a role alone in its superstep: every role's expected count before this
     # step, so that the role can pass the next superstep on itself (``passed_on``).
     forward: dict[str, int] | None = None
+    # active role -> supersteps it took part in before this one: a role that finds more
+    # than it has taken waits for the grant it has not yet seen (one may overtake another
+    # once proposals are accepted, see ``Proposal``)
+    steps: dict[str, int] = field(default_factory=dict)
+    forward_steps: dict[str, int] | None = None  # the same for every role, with ``forward``
+    proposed: bool = False  # the coordinator took the role's proposal for this superstep
 
 
 def passed_on(grant: Grant, done: Done) -> dict[str, Grant]:
@@ -248,6 +322,8 @@ def passed_on(grant: Grant, done: Done) -> dict[str, Grant]:
     if not now:
         return {}
     after = {r: c + done.sent.get(r, (0, math.inf))[0] for r, c in grant.forward.items()}
+    took = dict(grant.forward_steps or {})
+    took[done.name] = took.get(done.name, 0) + 1
     # A receiver gets the template only if it is a forwarder of any run: a sensor is
     # given one only by the coordinator, which knows whether sensors may pass on.
     alone = (
@@ -256,7 +332,8 @@ def passed_on(grant: Grant, done: Done) -> dict[str, Grant]:
         and min(done.next_time, done.pending_min) > grant.t
     )
     return {
-        d: Grant(grant.step + 1, grant.t, (d,), {d: after[d]}, after if alone else None)
+        d: Grant(grant.step + 1, grant.t, (d,), {d: after[d]}, after if alone else None,
+                 {d: took.get(d, 0)}, took if alone else None)
         for d in now
     }
 
@@ -277,6 +354,7 @@ class Coordinator:
     _next: dict[str, float] = field(default_factory=dict)
     _pending: dict[str, float] = field(default_factory=dict)
     _expected: dict[str, int] = field(default_factory=dict)
+    _steps: dict[str, int] = field(default_factory=dict)  # supersteps each role took
     _waiting: set[str] = field(default_factory=set)
     # earliest delivery of what was sent to each role during the current step:
     # a role's own report cannot include those (it stepped before they arrived)
@@ -287,6 +365,7 @@ class Coordinator:
             self._next[n] = -math.inf  # everyone takes part in the first step at t = 0
             self._pending[n] = math.inf
             self._expected[n] = 0
+            self._steps[n] = 0
 
     def plan(self) -> Grant | None:
         """The next superstep, or None when the run is over."""
@@ -307,10 +386,27 @@ class Coordinator:
         self._waiting = set(active)
         self._incoming = {}
         expected = self._expected
-        forward = None
+        forward = forward_steps = None
+        steps = self._steps
         if len(active) == 1 and active[0] in self.passers and not self.dropped:
             forward = {n: expected[n] for n in self.names}
-        return Grant(self.step_no, t, active, {n: expected[n] for n in active}, forward)
+            forward_steps = {n: steps[n] for n in self.names}
+        return Grant(self.step_no, t, active, {n: expected[n] for n in active}, forward,
+                     {n: steps[n] for n in active}, forward_steps)
+
+    def one(self, grant: Grant, name: str, proposed: bool = False) -> Grant:
+        """``grant`` as sent to one of its roles."""
+        return replace(
+            grant,
+            active=(name,),
+            expected={name: grant.expected[name]},
+            steps={name: grant.steps[name]},
+            proposed=proposed,
+        )
+
+    def taken(self) -> dict[str, int]:
+        """Supersteps each role took part in so far."""
+        return dict(self._steps)
 
     @property
     def waiting(self) -> list[str]:
@@ -321,6 +417,7 @@ class Coordinator:
         if d.name not in self._waiting or d.step != self.step_no:
             raise RuntimeError(f"unexpected report from {d.name} for step {d.step}")
         self._waiting.discard(d.name)
+        self._steps[d.name] += 1
         self._next[d.name] = d.next_time
         self._pending[d.name] = min(d.pending_min, self._incoming.get(d.name, math.inf))
         for dst, (count, first) in d.sent.items():

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import replace
 from typing import Any
 
 from dectrig_net.admission import SUPERVISOR, Admission
@@ -42,7 +43,14 @@ from dectrig_net.roles import (
 )
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
-from dectrig_net.wire import DONE_KEY, done_to_wire, envelope_to_wire, grant_key, net_key
+from dectrig_net.wire import (
+    DONE_KEY,
+    count,
+    done_to_wire,
+    envelope_to_wire,
+    grant_key,
+    net_key,
+)
 
 OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
@@ -93,6 +101,9 @@ class RoleNode:
         # were sent in; and grants not yet acted on, by step
         self.held: list[tuple[Envelope, int]] = []
         self.pending: dict[int, Grant] = {}
+        self.steps = 0  # supersteps taken (grants carry the coordinator's count)
+        self.final_steps: int | None = None  # how many there are in all (the finish says)
+        self.ahead = False  # propose the next superstep with each answer (see Proposal)
         self.out_keys = [net_key(d) for d in destinations(setup, name)]
         self.control_keys = [DONE_KEY, f"report/{name}"]
         # Publishers exist before the token so that the supervisor's readiness
@@ -134,10 +145,13 @@ class RoleNode:
             got = self.admission.supervisor_grant(msg.sender, msg.body)
             if got is None:
                 return
-            grant, drop = got
+            grant, drop, relayed = got
             for src, limit in drop.items():
                 self._cut(src, limit)
-            self._take_grant(grant)
+            self.held.extend((env, step) for env, step in relayed
+                             if not self.admission.void(env))
+            if grant is not None:
+                self._take_grant(grant)
             self._pump()
 
     def _take_grant(self, grant: Grant) -> None:
@@ -176,16 +190,19 @@ class RoleNode:
                 start = self.admission.start(o)
                 if start is not None:
                     self.start = start
+                    self.ahead = start.get("ahead") is True and self.runner.can_propose()
                     self.lock.notify_all()
                     if start["clock"] == "virtual":
                         self._pump()
             elif kind == "finish" and self.start is not None:
-                t_end = o.get("t_end")
+                t_end, steps = o.get("t_end"), o.get("steps")
                 if isinstance(t_end, (int, float)) and math.isfinite(t_end):
                     self.t_end = float(t_end)
+                    if isinstance(steps, dict) and count(steps.get(self.name)):
+                        self.final_steps = steps[self.name]
                     self.lock.notify_all()
                     if self.start["clock"] == "virtual":
-                        self._finish(self.t_end)
+                        self._pump()
             elif kind == "abort":
                 reason = o.get("reason")
                 why = f": {reason}" if isinstance(reason, str) and reason else ""
@@ -212,12 +229,24 @@ class RoleNode:
 
     # -- virtual time ------------------------------------------------------------
     def _pump(self) -> None:
-        """Step while the earliest pending grant can be served (holding the lock)."""
+        """Step while the earliest pending grant can be served (holding the lock), and
+        report once the run is over and every superstep of ours is taken."""
         if self.start is None or self.done.is_set():
             return
+        self._take_grants()
+        self._finish_if_done()
+
+    def _take_grants(self) -> None:
         while self.pending:
             step = min(self.pending)
             grant = self.pending[step]
+            took = grant.steps.get(self.name, self.steps)
+            if took != self.steps:
+                if took > self.steps:
+                    return  # a superstep of ours whose grant has not arrived yet comes first
+                self._fail(f"{self.name}: superstep {step} follows {took} of ours, we took "
+                           f"{self.steps}")
+                return
             keep = []
             for env, sent_in in self.held:
                 if sent_in < step:
@@ -235,7 +264,21 @@ class RoleNode:
                 )
                 return
             del self.pending[step]
+            self.admission.took(step)
+            self.steps += 1
+            if grant.proposed:
+                # The coordinator took what we proposed: it has our answer and our
+                # messages, so we only adopt the state we computed then.
+                if not self.runner.has_proposal():
+                    self._fail(f"{self.name}: superstep {step} takes a proposal we did "
+                               "not make")
+                    return
+                self._telemetry(self.runner.commit())
+                continue
+            self.runner.discard()
             sent, obs, done = self.runner.step(grant.t, step)
+            if self.ahead and done.halt is None and done.next_time <= self.setup.duration:
+                done = replace(done, ahead=self.runner.propose())
             onward = passed_on(grant, done)
             for env in sent:
                 g = onward.get(env.dst) if env.deliver <= grant.t else None
@@ -253,6 +296,13 @@ class RoleNode:
             self.bus.publish(f"telemetry/{self.name}", {"obs": self.obs})
             self.obs = []
             self.obs_flushed = time.monotonic()
+
+    def _finish_if_done(self) -> None:
+        """Virtual time: report once every superstep of ours is taken (the grant of a taken
+        proposal may arrive after the finish)."""
+        if self.t_end is not None and (self.final_steps is None
+                                       or self.steps >= self.final_steps):
+            self._finish(self.t_end)
 
     def _finish(self, t_end: float) -> None:
         if self.done.is_set():

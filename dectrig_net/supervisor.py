@@ -13,6 +13,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 from dectrig_net.admission import SUPERVISOR
@@ -28,11 +29,27 @@ from dectrig_net.faults import (
     role_wait,
     step_timeout,
 )
-from dectrig_net.protocol import Coordinator, Done, Grant, finite, forwarders, passed_on
+from dectrig_net.protocol import (
+    Coordinator,
+    Done,
+    Envelope,
+    Grant,
+    Proposal,
+    finite,
+    forwarders,
+    passed_on,
+)
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, run_key
-from dectrig_net.wire import DONE_KEY, count, done_from_wire, grant_key, grant_to_wire
+from dectrig_net.wire import (
+    DONE_KEY,
+    count,
+    done_from_wire,
+    grant_key,
+    grant_to_wire,
+    relay_to_wire,
+)
 
 # the wait for roles goes on past its time while one came up less than this long ago (s)
 ARRIVING = 5.0
@@ -87,6 +104,14 @@ class Supervisor:
         self.grants: dict[str, Grant] = {}  # role -> its grant in the current superstep
         self.early: dict[int, list[Done]] = {}  # answers to supersteps not yet planned
         self.passed: dict[int, dict[str, Grant]] = {}  # step -> grants roles passed on
+        # Sensors' next supersteps computed ahead (``protocol.Proposal``), taken when the
+        # plan grants exactly that; only if losing a sensor ends the run, as for passing
+        # grants on (see ``protocol.FORWARDERS``).
+        self.proposing = on_fault == "stop"
+        self.proposals: dict[str, Proposal] = {}
+        self.proposals_taken = 0
+        # messages of taken proposals, handed on with their receiver's next grant
+        self.relay: dict[str, list[tuple[Envelope, int]]] = {}
         self.over = threading.Event()  # the coordinator has nothing left to grant
         self.failure: str | None = None  # a protocol violation seen in a callback
         self.progress_at = time.monotonic()
@@ -259,20 +284,24 @@ class Supervisor:
             self.early.setdefault(done.step, []).append(done)
             self._advance()
 
-    def _accept(self, done: Done) -> None:
+    def _accept(self, done: Done, proposed: bool = False) -> None:
+        """Take an answer; ``proposed``: one computed ahead, which arrived with the role's
+        previous answer (the role sends nothing for this superstep)."""
         assert self.coord is not None
         try:
             self.coord.done(done)
         except RuntimeError:
             self.refused += 1  # a role that was not asked, or answered twice
             return
+        if done.ahead is not None and self.proposing:
+            self.proposals[done.name] = done.ahead
         grant = self.grants.get(done.name)
-        if grant is not None:
+        if grant is not None and not proposed:
             for dst, g in passed_on(grant, done).items():
                 self.passed.setdefault(g.step, {})[dst] = g
         for dst, (n, _first) in done.sent.items():
             self.acked[(done.name, dst)] = self.acked.get((done.name, dst), 0) + n
-        self.coord_messages += 1
+        self.coord_messages += not proposed
         self.progress_at = time.monotonic()
         if done.name.startswith("sensor/"):
             self.tx_so_far[done.name] = done.transmissions
@@ -282,40 +311,71 @@ class Supervisor:
         (holding the lock)."""
         coord = self.coord
         assert coord is not None
-        while True:
-            for done in self.early.pop(coord.step_no, []):
-                self._accept(done)
-            if not coord.complete:
-                return
-            grant = coord.plan()
-            if grant is None:
-                self.over.set()
-                return
-            passed = self.passed.pop(grant.step, {})
-            self.grants = {}
-            for name in grant.active:
-                mine = Grant(grant.step, grant.t, (name,), {name: grant.expected[name]},
-                             grant.forward)
-                g = passed.pop(name, None)
-                if g is not None:
-                    if (g.t, g.expected[name]) != (grant.t, grant.expected[name]):
-                        self._protocol_error(f"{name} was passed superstep {grant.step} at "
-                                             f"t = {g.t}, the coordinator planned t = {grant.t}")
-                        return
-                    self.grants[name] = g
-                    continue
-                self.grants[name] = mine
-                drop = None
-                if self.dropped:
-                    # What each dropped sensor sent that counts: up to its last acknowledged
-                    # step. The receiver voids the rest, so the cut does not depend on timing.
-                    drop = {d: self.acked.get((d, name), 0) for d in sorted(self.dropped)}
-                self.bus.publish(grant_key(name), grant_to_wire(mine, name, drop))
+        try:
+            while True:
+                for done in self.early.pop(coord.step_no, []):
+                    self._accept(done)
+                if not coord.complete:
+                    return
+                grant = coord.plan()
+                if grant is None:
+                    self.over.set()
+                    return
+                if not self._grant(coord, grant):
+                    return
+        finally:
+            for dst, relayed in self.relay.items():  # receivers granted by someone else
+                self.bus.publish(grant_key(dst), {"relay": relay_to_wire(relayed)})
                 self.coord_messages += 1
-            if set(passed) - self.dropped:
-                self._protocol_error(f"superstep {grant.step} was passed on to "
-                                     f"{sorted(passed)}, who are not due in it")
-                return
+            self.relay = {}
+
+    def _grant(self, coord: Coordinator, grant: Grant) -> bool:
+        """Send a planned superstep to those of its roles nobody passed it on to, and take
+        the proposals it matches; False after a protocol violation."""
+        passed = self.passed.pop(grant.step, {})
+        self.grants = {}
+        taken: list[Proposal] = []
+        for name in grant.active:
+            proposal = self.proposals.pop(name, None)  # good for this grant only
+            g = passed.pop(name, None)
+            if g is not None:
+                if (g.t, g.expected[name], g.steps.get(name)) != (
+                        grant.t, grant.expected[name], grant.steps[name]):
+                    self._protocol_error(f"{name} was passed superstep {grant.step} at "
+                                         f"t = {g.t}, the coordinator planned t = {grant.t}")
+                    return False
+                self.grants[name] = g
+                continue
+            take = proposal is not None and proposal.matches(grant, name)
+            mine = coord.one(grant, name, proposed=take)
+            if take:
+                assert proposal is not None
+                taken.append(proposal)
+                self.proposals_taken += 1
+            self.grants[name] = mine
+            o = grant_to_wire(mine, name, self._cuts(name))
+            relayed = self.relay.pop(name, None)
+            if relayed:
+                o["relay"] = relay_to_wire(relayed)
+            self.bus.publish(grant_key(name), o)
+            self.coord_messages += 1
+        if set(passed) - self.dropped:
+            self._protocol_error(f"superstep {grant.step} was passed on to "
+                                 f"{sorted(passed)}, who are not due in it")
+            return False
+        for proposal in taken:
+            self._accept(replace(proposal.done, step=grant.step), proposed=True)
+            for env in proposal.sent:
+                self.relay.setdefault(env.dst, []).append((env, grant.step))
+        return True
+
+    def _cuts(self, name: str) -> dict[str, int] | None:
+        """What each dropped sensor sent to ``name`` that counts: up to its last
+        acknowledged step. The receiver voids the rest, so the cut does not depend on
+        timing."""
+        if not self.dropped:
+            return None
+        return {d: self.acked.get((d, name), 0) for d in sorted(self.dropped)}
 
     def _protocol_error(self, what: str) -> None:
         self.failure = f"virtual-time protocol violated: {what}"
@@ -360,14 +420,18 @@ class Supervisor:
     def run(self) -> dict[str, Any]:
         wall0 = time.perf_counter()
         stopped: str | None
+        final_steps: dict[str, int] | None = None
         if self.clock == "virtual":
             # Sensors pass grants on only if losing one ends the run (see FORWARDERS).
             self.coord = Coordinator(self.names, self.setup.duration,
                                      passers=forwarders(self.names, self.on_fault == "stop"))
-            self.bus.publish("ctl/start", {"clock": "virtual"})
+            self.bus.publish("ctl/start", {"clock": "virtual", "ahead": self.proposing})
             try:
                 self._drive()
                 t_end, stopped = self.coord.end_time, self.coord.halt
+                # every superstep planned reaches its role (a taken proposal's grant may
+                # come after this finish): a role reports once it has taken its last
+                final_steps = self.coord.taken()
             except RoleLost as exc:  # --on-fault stop: end here, with what the others have
                 t_end, stopped = exc.t, str(exc)
             coordination = {"rounds": self.coord.rounds, "messages": self.coord_messages}
@@ -380,11 +444,7 @@ class Supervisor:
         self._finishing = True
         with self.lock:
             self.over.set()  # late answers are void from here on
-        # The logger records why a run stopped early (it does not see clock/done).
-        # "lost": roles that will send no report (a logger need not wait for them)
-        self.bus.publish(
-            "ctl/finish", {"t_end": t_end, "stopped": stopped, "lost": sorted(self.lost)}
-        )
+        self.bus.publish("ctl/finish", self.finish_message(t_end, stopped, final_steps))
         reports = self._collect_reports(t_end)
         transport: dict[str, dict[str, Any]] = {}
         for rep in reports.values():
@@ -437,6 +497,15 @@ class Supervisor:
             if "step_lag" in summary["delays"]:
                 summary["lag"] = dict(summary["delays"]["step_lag"])
         return summary
+
+    def finish_message(self, t_end: float, stopped: str | None,
+                       steps: dict[str, int] | None) -> dict[str, Any]:
+        # The logger records why a run stopped early (it does not see clock/done).
+        # "lost": roles that will send no report (a logger need not wait for them)
+        o: dict[str, Any] = {"t_end": t_end, "stopped": stopped, "lost": sorted(self.lost)}
+        if steps is not None:
+            o["steps"] = steps
+        return o
 
     def _wait_realtime(self, wall0: float) -> tuple[float, str | None]:
         duration = self.setup.duration

@@ -260,7 +260,7 @@ class Bus:
                 key,
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE,
-                express=True,
+                express=os.environ.get("DECTRIG_EXPRESS", "1") == "1",
             )
             self._pubs[key] = pub
         return pub

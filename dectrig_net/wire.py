@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from dectrig_net.protocol import NETWORK_KINDS, Done, Envelope, Grant, finite
+from dectrig_net.protocol import NETWORK_KINDS, Done, Envelope, Grant, Proposal, finite
 from dectrig_net.segments import Segment
 
 SCHEMA_VERSION = 1  # the "v" of every envelope
@@ -99,32 +99,46 @@ def envelope_from_wire(d: Any) -> tuple[Envelope, int, dict[str, Any] | None]:
 
 
 def grant_to_wire(g: Grant, name: str, drop: dict[str, int] | None = None) -> dict[str, Any]:
-    o: dict[str, Any] = {"step": g.step, "t": g.t, "expected": g.expected[name]}
+    o: dict[str, Any] = {"step": g.step, "t": g.t, "expected": g.expected[name],
+                         "steps": g.steps.get(name, 0)}
     if g.forward is not None:
         o["forward"] = g.forward
+        o["forward_steps"] = g.forward_steps or {}
+    if g.proposed:
+        o["proposed"] = True
     if drop:
         o["drop"] = drop
     return o
 
 
+def _counts(x: Any) -> bool:
+    return isinstance(x, dict) and all(isinstance(k, str) and count(v) for k, v in x.items())
+
+
 def grant_from_wire(o: dict[str, Any], name: str) -> tuple[Grant, dict[str, int]]:
     """A grant for ``name`` and the cut-offs it carries; ValueError if malformed."""
     step, t, expected = o.get("step"), o.get("t"), o.get("expected")
-    drop, forward = o.get("drop", {}), o.get("forward")
-    if not (count(step) and finite(t) and count(expected) and isinstance(drop, dict)):
+    drop, forward, steps = o.get("drop", {}), o.get("forward"), o.get("steps")
+    if not (count(step) and finite(t) and count(expected) and count(steps)
+            and isinstance(o.get("proposed", False), bool)):
         raise ValueError("bad grant")
-    if not all(isinstance(k, str) and count(v) for k, v in drop.items()):
+    if not _counts(drop):
         raise ValueError("bad grant cut-offs")
-    if forward is not None and not (
-        isinstance(forward, dict) and all(isinstance(k, str) and count(v)
-                                          for k, v in forward.items())
-    ):
+    forward_steps = o.get("forward_steps") if forward is not None else None
+    if forward is not None and not (_counts(forward) and _counts(forward_steps)):
         raise ValueError("bad grant template")
-    return Grant(step, float(t), (name,), {name: expected}, forward), dict(drop)
+    grant = Grant(step, float(t), (name,), {name: expected}, forward, {name: steps},
+                  forward_steps, bool(o.get("proposed", False)))
+    return grant, dict(drop)
+
+
+def relay_to_wire(relayed: list[tuple[Envelope, int]]) -> list[Any]:
+    """Messages of accepted proposals, handed on by the coordinator with their superstep."""
+    return [envelope_to_wire(env, step) for env, step in relayed]
 
 
 def done_to_wire(d: Done) -> dict[str, Any]:
-    return {
+    o = {
         "name": d.name,
         "step": d.step,
         "next_time": _none_if_inf(d.next_time),
@@ -133,6 +147,22 @@ def done_to_wire(d: Done) -> dict[str, Any]:
         "halt": d.halt,
         "tx": d.transmissions,
     }
+    if d.ahead is not None:
+        p = d.ahead
+        o["ahead"] = {"t": p.t, "expected": p.expected, "done": done_to_wire(p.done),
+                      "sent": [envelope_to_wire(e) for e in p.sent]}
+    return o
+
+
+def _proposal_from_wire(o: Any, name: str) -> Proposal:
+    if not (isinstance(o, dict) and finite(o.get("t")) and count(o.get("expected"))
+            and isinstance(o.get("done"), dict) and isinstance(o.get("sent"), list)):
+        raise ValueError("bad proposal")
+    done = done_from_wire(o["done"])
+    sent = [envelope_from_wire(e)[0] for e in o["sent"]]
+    if done.name != name or done.ahead is not None or any(e.src != name for e in sent):
+        raise ValueError("bad proposal")
+    return Proposal(float(o["t"]), o["expected"], done, sent)
 
 
 def done_from_wire(o: dict[str, Any]) -> Done:
@@ -155,6 +185,7 @@ def done_from_wire(o: dict[str, Any]) -> Done:
             raise ValueError(f"bad {key}")
     if not (count(o["step"]) and count(o.get("tx", 0)) and isinstance(o["name"], str)):
         raise ValueError("bad done")
+    ahead = o.get("ahead")
     return Done(
         o["name"],
         o["step"],
@@ -163,4 +194,5 @@ def done_from_wire(o: dict[str, Any]) -> Done:
         out,
         halt,
         o.get("tx", 0),
+        None if ahead is None else _proposal_from_wire(ahead, o["name"]),
     )

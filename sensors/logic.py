@@ -103,6 +103,25 @@ class SensorLogic:
             "params_received": self.params_received,
         }
 
+    # -- stepping ahead (``RoleRunner.propose``) ------------------------------
+    # Everything ``step`` changes. A step transmits at most once, so the lists are
+    # kept as their length and last entry.
+    _STATE = ("now", "seg", "candidate", "held", "t_last", "w", "T", "params_received",
+              "_k_next", "_halt")
+
+    def snapshot(self) -> tuple[Any, ...]:
+        return (tuple(getattr(self, a) for a in self._STATE),
+                len(self.times), self.times[-1:], self.values[-1:])
+
+    def restore(self, snap: tuple[Any, ...]) -> None:
+        state, n, last_time, last_value = snap
+        for a, v in zip(self._STATE, state, strict=True):
+            setattr(self, a, v)
+        del self.times[n:], self.values[n:]
+        if len(self.times) < n:  # the step being restored had transmitted
+            self.times.extend(last_time)
+            self.values.extend(last_value)
+
     # -- trigger -------------------------------------------------------------
     def _x(self, ts: Vector) -> Vector:
         assert self.seg is not None

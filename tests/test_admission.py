@@ -60,11 +60,15 @@ def test_a_grant_passed_on_by_the_plant_rides_on_its_segment() -> None:
     assert got is not None
     env, step, grant = got
     assert isinstance(env.body["segment"], Segment) and step == 9
-    assert grant == Grant(10, 1.0, ("sensor/1",), {"sensor/1": 12})
+    assert grant == Grant(10, 1.0, ("sensor/1",), {"sensor/1": 12}, steps={"sensor/1": 0})
     assert a.fresh_grant(grant) is True
     assert a.fresh_grant(grant) is None  # the same grant on a second message: not new
-    assert a.fresh_grant(Grant(9, 1.0, ("sensor/1",), {"sensor/1": 12})) is False
-    assert a.refused == 1
+    assert a.fresh_grant(Grant(10, 2.0, ("sensor/1",), {"sensor/1": 12})) is False
+    assert a.fresh_grant(Grant(11, 0.5, ("sensor/1",), {"sensor/1": 12})) is False  # earlier t
+    assert a.fresh_grant(Grant(9, 1.0, ("sensor/1",), {"sensor/1": 11})) is True  # overtaken
+    a.took(10)
+    assert a.fresh_grant(Grant(8, 1.0, ("sensor/1",), {"sensor/1": 11})) is False  # stale
+    assert a.refused == 3
     # a passed-on grant for another time than the message's
     assert a.envelope("plant", segment_message(Grant(11, 2.0, ("sensor/1",),
                                                      {"sensor/1": 12}))) is None

@@ -30,10 +30,11 @@ def check_run(
         steps += 1
         for dst, g in predicted.items():  # what the last step's lone sender passed on
             assert dst in grant.active, (grant.step, dst, grant.active)
-            assert (g.step, g.t, g.expected[dst]) == (grant.step, grant.t,
-                                                      grant.expected[dst])
+            assert (g.step, g.t, g.expected[dst], g.steps[dst]) == (
+                grant.step, grant.t, grant.expected[dst], grant.steps[dst])
             if g.forward is not None:  # and it may pass on in turn: it is alone now
                 assert grant.active == (dst,) and g.forward == grant.forward
+                assert g.forward_steps == grant.forward_steps
         passes += bool(predicted)
         if len(grant.active) == 1 and grant.active[0] in passers:
             assert grant.forward is not None
@@ -42,7 +43,7 @@ def check_run(
         results = [runners[n].step(grant.t, grant.step) for n in grant.active]
         predicted = {}
         for (sent, _obs, done), n in zip(results, grant.active, strict=True):
-            mine = Grant(grant.step, grant.t, (n,), {n: grant.expected[n]}, grant.forward)
+            mine = coord.one(grant, n)
             predicted.update(passed_on(mine, done))
             for env in sent:
                 runners[env.dst].receive(env)
@@ -77,20 +78,26 @@ def test_a_lone_sensor_passes_on_only_with_a_template() -> None:
     done = Done("sensor/1", 3, 1.0, 2.0, {"controller": (1, 0.5)})
     assert passed_on(Grant(3, 0.5, ("sensor/1",), {"sensor/1": 2}, None), done) == {}
     tmpl = {"controller": 4, "plant": 2, "sensor/1": 2}
-    g = passed_on(Grant(3, 0.5, ("sensor/1",), {"sensor/1": 2}, tmpl), done)["controller"]
-    assert g == Grant(4, 0.5, ("controller",), {"controller": 5}, {**tmpl, "controller": 5})
+    took = {"controller": 10, "plant": 9, "sensor/1": 11}
+    g = passed_on(Grant(3, 0.5, ("sensor/1",), {"sensor/1": 2}, tmpl, {"sensor/1": 11}, took),
+                  done)["controller"]
+    # the sender took one more superstep; the receiver's count is unchanged
+    assert g == Grant(4, 0.5, ("controller",), {"controller": 5}, {**tmpl, "controller": 5},
+                      {"controller": 10}, {**took, "sensor/1": 12})
 
 
 def test_a_halting_or_lateral_step_passes_nothing() -> None:
     from dectrig_net.protocol import Done
 
     tmpl = {"plant": 4, "controller": 7, "sensor/1": 3}
-    g = Grant(5, 1.0, ("controller",), {"controller": 7}, tmpl)
+    took = {"plant": 2, "controller": 2, "sensor/1": 2}
+    g = Grant(5, 1.0, ("controller",), {"controller": 7}, tmpl, {"controller": 2}, took)
     late = Done("controller", 5, 2.0, 3.0, {"plant": (1, 1.25)})  # delivered later
     assert passed_on(g, late) == {}
     now = Done("controller", 5, 2.0, 3.0, {"plant": (1, 1.0)})
     (only,) = passed_on(g, now).values()
-    assert only == Grant(6, 1.0, ("plant",), {"plant": 5}, {**tmpl, "plant": 5})
+    assert only == Grant(6, 1.0, ("plant",), {"plant": 5}, {**tmpl, "plant": 5}, {"plant": 2},
+                         {**took, "controller": 3})
     busy = Done("controller", 5, 1.0, 3.0, {"plant": (1, 1.0)})  # due again at t
     assert passed_on(g, busy)["plant"].forward is None
     halted = Done("controller", 5, 2.0, 3.0, {"plant": (1, 1.0)}, halt="stop")

@@ -1,0 +1,136 @@
+"""An in-memory stand-in for zenoh, to run the real role and supervisor code of a
+virtual-time run in one process, with an adversarial delivery order.
+
+Each (publisher, subscriber) pair is a FIFO, as over zenoh; which pair delivers next is
+drawn at random, so messages from different senders arrive in every possible order.
+Payloads go through the wire's JSON codec, as they would between processes."""
+
+from __future__ import annotations
+
+import random
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from dectrig_net.admission import SUPERVISOR
+from dectrig_net.engine import simulate, summarize
+from dectrig_net.protocol import Coordinator, forwarders
+from dectrig_net.rolenode import RoleNode
+from dectrig_net.roles import Setup, role_names
+from dectrig_net.supervisor import Supervisor
+from dectrig_net.transport import Inbound, decode, encode
+
+Handler = Callable[[Inbound], None]
+
+
+def matches(pattern: str, key: str) -> bool:
+    if pattern.endswith("/**"):
+        return key.startswith(pattern[:-2]) or key == pattern[:-3]
+    p, k = pattern.split("/"), key.split("/")
+    return len(p) == len(k) and all(a in ("*", b) for a, b in zip(p, k, strict=True))
+
+
+class MemoryNet:
+    def __init__(self, seed: int) -> None:
+        self.rng = random.Random(seed)
+        self.subs: list[tuple[MemoryBus, str, Handler | None]] = []
+        self.fifos: dict[tuple[str, int], deque[tuple[str, bytes]]] = {}
+        self.delivered = 0
+
+    def publish(self, src: MemoryBus, key: str, payload: bytes) -> None:
+        for i, (bus, pattern, _h) in enumerate(self.subs):
+            if bus is not src and matches(pattern, key):
+                self.fifos.setdefault((src.name, i), deque()).append((key, payload))
+
+    def deliver_one(self) -> bool:
+        busy = [k for k, q in self.fifos.items() if q]
+        if not busy:
+            return False
+        src, i = self.rng.choice(busy)
+        key, payload = self.fifos[(src, i)].popleft()
+        bus, _pattern, handler = self.subs[i]
+        msg = Inbound(key, src, decode(payload), 0.0)
+        (handler or bus.queue.append)(msg)
+        self.delivered += 1
+        return True
+
+
+class MemoryBus:
+    """What RoleNode and Supervisor use of ``transport.Bus``."""
+
+    refused = 0
+
+    def __init__(self, net: MemoryNet, name: str) -> None:
+        self.net, self.name = net, name
+        self.queue: deque[Inbound] = deque()
+
+    def declare(self, key: str) -> None:
+        pass
+
+    def matched(self, key: str) -> bool:
+        return True
+
+    def router_present(self) -> bool:
+        return True
+
+    def subscribe(self, key: str, handler: Handler | None = None, limit: Any = None) -> None:
+        self.net.subs.append((self, key, handler))
+
+    def watch_liveliness(self, key: str, handler: Handler | None = None) -> None:
+        pass
+
+    def token(self, key: str) -> None:
+        pass
+
+    def publish(self, key: str, obj: Any) -> None:
+        self.net.publish(self, key, encode(obj))
+
+    def get(self, timeout: float) -> Inbound | None:
+        return self.queue.popleft() if self.queue else None
+
+    def close(self) -> None:
+        pass
+
+
+def networked(setup: Setup, seed: int, on_fault: str = "stop",
+              limit: int = 2_000_000) -> tuple[dict[str, Any], Supervisor]:
+    """The summary of a virtual-time run of the real processes' code over a MemoryNet."""
+    net = MemoryNet(seed)
+    names = role_names(setup.n)
+    sup = Supervisor(setup, MemoryBus(net, SUPERVISOR), on_fault=on_fault)  # type: ignore[arg-type]
+    nodes = {n: RoleNode(setup, n, MemoryBus(net, n)) for n in names}  # type: ignore[arg-type]
+    for node in nodes.values():
+        node.obs = None  # no logger
+        if node.name == "plant":
+            node.runner.role.rate = 0.0  # type: ignore[attr-defined]
+    sup.coord = Coordinator(names, setup.duration,
+                            passers=forwarders(names, sup.proposing))
+    sup.bus.publish("ctl/start", {"clock": "virtual", "ahead": sup.proposing})
+    with sup.lock:
+        sup._advance()
+    for _ in range(limit):
+        if sup.over.is_set() or not net.deliver_one():
+            break
+        failed = [n.failure for n in nodes.values() if n.failure]
+        assert not failed and sup.failure is None, (failed, sup.failure)
+    assert sup.over.is_set() and sup.failure is None, ("stalled", sup.coord.step_no,
+                                                       sup.coord.waiting)
+    coord = sup.coord
+    with sup.lock:
+        sup.bus.publish("ctl/finish", sup.finish_message(coord.end_time, coord.halt,
+                                                         coord.taken()))
+    for _ in range(limit):  # what is still on its way, the reports last
+        if not net.deliver_one():
+            break
+    for msg in sup.bus.queue:
+        if msg.key.startswith("report/"):
+            sup._take_report(msg)
+    assert set(sup.reports) == set(names), ("no report from", set(names) - set(sup.reports))
+    summary = summarize(setup, sup.reports, clock="virtual", end_time=coord.end_time,
+                        stopped=coord.halt,
+                        coordination={"rounds": coord.rounds, "messages": 0})
+    return summary, sup
+
+
+def simulated(setup: Setup) -> dict[str, Any]:
+    return simulate(setup)

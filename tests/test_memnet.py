@@ -1,0 +1,57 @@
+"""The virtual-time protocol as the processes run it (RoleNode, Supervisor: grants passed
+on, proposals taken, messages relayed), over an in-memory network that delivers in a
+random order: the result equals ``simulate`` bit for bit, whatever the order."""
+
+from __future__ import annotations
+
+import pytest
+
+from dectrig_net.roles import prepare
+from dectrig_net.scenario import apply_overrides, load_scenario
+from tests.memnet import networked, simulated
+
+IMPAIRED = ["network.controller_to_plant.latency=0.001",
+            "network.sensor_to_controller.loss.model=\"bernoulli\"",
+            "network.sensor_to_controller.loss.p=0.2"]
+
+
+def setup_of(name: str, duration: float, overrides: list[str] | None = None):
+    scenario = load_scenario(name)
+    if overrides:
+        scenario = apply_overrides(scenario, overrides)
+    return prepare(scenario, duration=duration)
+
+
+def comparable(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in ("wall_time", "coordination")}
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [("batch-reactor", None), ("nonlinear-updates", None), ("batch-reactor", IMPAIRED),
+     ("batch-reactor", ["run.trigger=\"periodic\""])],
+)
+@pytest.mark.parametrize("on_fault", ["stop", "continue"])
+@pytest.mark.parametrize("order", [1, 2])
+def test_any_delivery_order_gives_the_simulated_run(
+    name: str, overrides: list[str] | None, on_fault: str, order: int
+) -> None:
+    setup = setup_of(name, 0.3, overrides)
+    ref = simulated(setup)
+    got, sup = networked(setup, seed=order, on_fault=on_fault)
+    assert comparable(got) == comparable(ref)
+    assert sup.coord is not None and sup.coord.rounds == ref["coordination"]["rounds"]
+
+
+def test_every_transmission_after_the_first_is_a_taken_proposal() -> None:
+    setup = setup_of("batch-reactor", 0.5)
+    tx = sum(len(s["times"]) for s in simulated(setup)["sensors"])
+    stop, sup_stop = networked(setup, seed=3, on_fault="stop")
+    cont, sup_cont = networked(setup, seed=3, on_fault="continue")
+    assert comparable(stop) == comparable(cont)
+    # In an ideal batch reactor each transmission is a sensor alone in its superstep with
+    # nothing new since its last answer; only the one at t = 0 comes before any answer.
+    # Under --on-fault continue nothing is proposed (a lost sensor's proposal would make
+    # the result depend on when the loss was noticed).
+    assert sup_stop.proposals_taken == tx - 1
+    assert sup_cont.proposals_taken == 0
