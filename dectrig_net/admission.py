@@ -7,10 +7,11 @@ knows who sealed it and on which key. On top of that a role admits
   is the process that sealed it, the route is in the topology (``ROUTES``), a sensor
   speaks only for its own index, its times are ordered (sent <= deliver), and its body
   is usable (``protocol.validate_body``);
-* a grant only from the supervisor on ``clock/grant/<role>``, or passed on by a role
+* a grant only from the clock's host (the controller) on ``clock/grant/<role>``, or
+  passed on by a role
   riding on a message delivered at the granted time (``protocol.passed_on``); steps
   and times only move forward (a repeated step is the same grant passed on twice);
-* messages of accepted proposals (``protocol.Proposal``) only from the supervisor, which
+* messages of taken proposals (``protocol.Proposal``) only from the clock's host, which
   hands them on inside a grant; each is checked as if it had come from its source;
 * control messages only from the supervisor.
 
@@ -28,6 +29,7 @@ from dectrig_net.protocol import Envelope, Grant, finite, validate_body
 from dectrig_net.wire import envelope_from_wire, grant_from_wire
 
 SUPERVISOR = "supervisor"
+COORDINATOR = "controller"  # the process that hosts the virtual clock (``coordination``)
 
 # (sender class, receiver class, kind): who may send what to whom.
 ROUTES = frozenset(
@@ -91,11 +93,11 @@ class Admission:
         """Sent by a dropped role after its last acknowledged step: it does not count."""
         return env.seq >= self.cuts.get(env.src, 1 << 62)
 
-    def supervisor_grant(
+    def clock_grant(
         self, sender: str, o: Any
     ) -> tuple[Grant | None, dict[str, int], list[tuple[Envelope, int]]] | None:
         """(grant or None, cut-offs, relayed messages with their supersteps) or None."""
-        if sender != SUPERVISOR or not isinstance(o, dict):
+        if sender != COORDINATOR or not isinstance(o, dict):
             self.refused += 1
             return None
         try:

@@ -22,8 +22,9 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from dectrig_net.admission import SUPERVISOR, Admission
+from dectrig_net.admission import COORDINATOR, SUPERVISOR, Admission
 from dectrig_net.console import say
+from dectrig_net.coordination import Coordination
 from dectrig_net.engine import runner_report
 from dectrig_net.faults import (
     DEFAULT_LEASE,
@@ -38,6 +39,7 @@ from dectrig_net.roles import (
     Setup,
     c2s_link,
     make_runner,
+    role_names,
     s2c_link,
     sensor_name,
 )
@@ -45,11 +47,17 @@ from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
 from dectrig_net.wire import (
     DONE_KEY,
+    DROP_KEY,
+    OVER_KEY,
+    STATUS_KEY,
     count,
+    done_from_wire,
     done_to_wire,
     envelope_to_wire,
     grant_key,
+    grant_to_wire,
     net_key,
+    relay_to_wire,
 )
 
 OBS_BATCH = 256  # observations per telemetry message at most
@@ -105,14 +113,28 @@ class RoleNode:
         self.final_steps: int | None = None  # how many there are in all (the finish says)
         self.ahead = False  # propose the next superstep with each answer (see Proposal)
         self.out_keys = [net_key(d) for d in destinations(setup, name)]
-        self.control_keys = [DONE_KEY, f"report/{name}"]
+        # The controller's process keeps the virtual clock (``coordination``): the others
+        # answer it, and it grants them.
+        self.hosts_clock = name == COORDINATOR
+        self.coordination: Coordination | None = None
+        self.over_sent = False
+        if self.hosts_clock:
+            others = [n for n in role_names(setup.n) if n != name]
+            self.control_keys = [*(grant_key(n) for n in others), STATUS_KEY, OVER_KEY,
+                                 f"report/{name}"]
+        else:
+            self.control_keys = [DONE_KEY, f"report/{name}"]
         # Publishers exist before the token so that the supervisor's readiness
         # check can see them matched: zenoh drops a put that has no known subscriber.
         for key in [*self.out_keys, *self.control_keys, f"telemetry/{name}", "ctl/ready",
                     "ctl/halt", f"status/{name}"]:
             bus.declare(key)
         bus.subscribe(net_key(name), self._on_net)
-        bus.subscribe(grant_key(name), self._on_grant)
+        if self.hosts_clock:
+            bus.subscribe(DONE_KEY, self._on_done)
+            bus.subscribe(DROP_KEY, self._on_drop)
+        else:
+            bus.subscribe(grant_key(name), self._on_grant)
         bus.subscribe("ctl/*", self._on_control)
         # The supervisor's token going away (killed launcher, lost router) ends the role.
         bus.watch_liveliness(f"alive/{SUPERVISOR}", self._on_presence)
@@ -121,7 +143,8 @@ class RoleNode:
     @property
     def refused(self) -> int:
         """Messages refused on arrival (the runner counts those it rejects at delivery)."""
-        return self.bus.refused + self.admission.refused
+        clock = self.coordination.refused if self.coordination is not None else 0
+        return self.bus.refused + self.admission.refused + clock
 
     # -- callbacks (zenoh's threads) -------------------------------------------
     def _on_net(self, msg: Inbound) -> None:
@@ -142,17 +165,66 @@ class RoleNode:
     def _on_grant(self, msg: Inbound) -> None:
         with self.lock:
             self.activity = time.monotonic()
-            got = self.admission.supervisor_grant(msg.sender, msg.body)
+            got = self.admission.clock_grant(msg.sender, msg.body)
             if got is None:
                 return
-            grant, drop, relayed = got
-            for src, limit in drop.items():
-                self._cut(src, limit)
-            self.held.extend((env, step) for env, step in relayed
-                             if not self.admission.void(env))
-            if grant is not None:
-                self._take_grant(grant)
+            self._granted(*got)
             self._pump()
+
+    def _granted(self, grant: Grant | None, drop: dict[str, int] | None,
+                 relayed: list[tuple[Envelope, int]]) -> None:
+        """What the clock sent us: cut-offs, messages of taken proposals, a grant."""
+        for src, limit in (drop or {}).items():
+            self._cut(src, limit)
+        self.held.extend((env, step) for env, step in relayed if not self.admission.void(env))
+        if grant is not None:
+            self._take_grant(grant)
+
+    # -- the clock's host (the controller) ---------------------------------------------
+    def _send_clock(self, role: str, grant: Grant | None, drop: dict[str, int] | None,
+                    relayed: list[tuple[Envelope, int]]) -> None:
+        if role == self.name:
+            self._granted(grant, drop, relayed)  # taken by the running _pump
+            return
+        o = {} if grant is None else grant_to_wire(grant, role, drop)
+        if relayed:
+            o["relay"] = relay_to_wire(relayed)
+        self.bus.publish(grant_key(role), o)
+
+    def _on_done(self, msg: Inbound) -> None:
+        with self.lock:
+            self.activity = time.monotonic()
+            if self.coordination is None:
+                self.admission.refused += 1
+                return
+            try:
+                if not isinstance(msg.body, dict):
+                    raise ValueError("not an answer")
+                done = done_from_wire(msg.body)
+                if done.name != msg.sender or done.name == self.name:
+                    raise ValueError("an answer for another role")
+            except (ValueError, KeyError, TypeError):
+                self.admission.refused += 1
+                return
+            self.coordination.answer(done)
+            self._pump()
+
+    def _on_drop(self, msg: Inbound) -> None:
+        with self.lock:
+            o = msg.body
+            if (msg.sender != SUPERVISOR or not isinstance(o, dict)
+                    or not isinstance(o.get("role"), str) or self.coordination is None):
+                self.admission.refused += 1
+                return
+            self.coordination.drop(o["role"])
+            self._pump()
+
+    def _clock_over(self) -> None:
+        """Hand the clock's result to the supervisor, once."""
+        c = self.coordination
+        if c is not None and c.over and not self.over_sent:
+            self.over_sent = True
+            self.bus.publish(OVER_KEY, c.result())
 
     def _take_grant(self, grant: Grant) -> None:
         if self.admission.fresh_grant(grant):
@@ -193,6 +265,12 @@ class RoleNode:
                     self.ahead = start.get("ahead") is True and self.runner.can_propose()
                     self.lock.notify_all()
                     if start["clock"] == "virtual":
+                        if self.hosts_clock:
+                            self.coordination = Coordination(
+                                role_names(self.setup.n), self.setup.duration,
+                                proposing=start.get("ahead") is True, send=self._send_clock,
+                                local=self.name)
+                            self.coordination.start()
                         self._pump()
             elif kind == "finish" and self.start is not None:
                 t_end, steps = o.get("t_end"), o.get("steps")
@@ -234,6 +312,7 @@ class RoleNode:
         if self.start is None or self.done.is_set():
             return
         self._take_grants()
+        self._clock_over()
         self._finish_if_done()
 
     def _take_grants(self) -> None:
@@ -284,7 +363,10 @@ class RoleNode:
                 g = onward.get(env.dst) if env.deliver <= grant.t else None
                 self.bus.publish(net_key(env.dst), envelope_to_wire(env, step, g))
             self._telemetry(obs)
-            self.bus.publish(DONE_KEY, done_to_wire(done))
+            if self.coordination is not None:
+                self.coordination.answer(done)  # may grant us the next superstep at once
+            else:
+                self.bus.publish(DONE_KEY, done_to_wire(done))
 
     def _telemetry(self, obs: list[Out], flush: bool = False) -> None:
         if self.obs is None:
@@ -430,7 +512,10 @@ class RoleNode:
                 self._serve_realtime()
             else:
                 wait = step_timeout(self.lease)
-                while not self.done.wait(0.5):
+                while not self.done.wait(0.2):
+                    if self.coordination is not None:  # the clock's heartbeat
+                        with self.lock:
+                            self.bus.publish(STATUS_KEY, self.coordination.status())
                     if time.monotonic() - self.activity > wait:
                         with self.lock:  # _fail notifies the condition: it must hold it
                             self._fail(f"{self.name}: no message from the supervisor for "

@@ -1,22 +1,18 @@
-"""The supervisor of a networked run: waits for the roles, runs the clock, collects the
-summary, and decides what a lost role means.
+"""The supervisor of a networked run: waits for the roles, starts and ends the run,
+collects the summary, and decides what a lost role means.
 
-In virtual time it hosts the :class:`Coordinator`. Each role's answer (``clock/done``) is
-handled on zenoh's callback thread as it arrives, and the next superstep's grants go out
-from there. A role alone in its superstep may have passed the next grant on itself
-(``protocol.passed_on``); the supervisor computes the same from its answer and grants
-only the others, and answers may therefore arrive a superstep early (kept until due).
+In virtual time the clock itself is kept by the controller's process
+(``coordination``); the supervisor follows its heartbeats (``clock/status``), tells it
+to go on without a lost sensor (``clock/drop``) and takes its result (``clock/over``).
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Any
 
-from dectrig_net.admission import SUPERVISOR
+from dectrig_net.admission import COORDINATOR, SUPERVISOR
 from dectrig_net.console import say
 from dectrig_net.engine import summarize
 from dectrig_net.faults import (
@@ -29,27 +25,11 @@ from dectrig_net.faults import (
     role_wait,
     step_timeout,
 )
-from dectrig_net.protocol import (
-    Coordinator,
-    Done,
-    Envelope,
-    Grant,
-    Proposal,
-    finite,
-    forwarders,
-    passed_on,
-)
+from dectrig_net.protocol import finite
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, run_key
-from dectrig_net.wire import (
-    DONE_KEY,
-    count,
-    done_from_wire,
-    grant_key,
-    grant_to_wire,
-    relay_to_wire,
-)
+from dectrig_net.wire import DROP_KEY, OVER_KEY, STATUS_KEY, count, over_from_wire
 
 # the wait for roles goes on past its time while one came up less than this long ago (s)
 ARRIVING = 5.0
@@ -90,35 +70,18 @@ class Supervisor:
         self.lost_wall: dict[str, float] = {}  # when the loss was seen (time.time())
         self._handled: set[str] = set()  # losses already acted on
         self.dropped: set[str] = set()  # sensors the run goes on without (--on-fault continue)
-        self.acked: dict[tuple[str, str], int] = {}  # (src, dst) -> messages acknowledged
         self._finishing = False
         self.left: set[str] = set()  # roles gone after the finish
-        self.coord_messages = 0
         self.tx_so_far: dict[str, int] = {}
         self.lag_now: dict[str, float] = {}  # real time: each role's last reported lag
         self.logger_report: dict[str, Any] | None = None
+        # virtual time: the controller's last heartbeat of the clock
+        self.clock_status: dict[str, Any] = {"t": 0.0, "step": 0, "waiting": []}
         self.reports: dict[str, dict[str, Any]] = {}
-        # virtual time, shared with the callback thread that answers clock/done
-        self.lock = threading.Lock()
-        self.coord: Coordinator | None = None
-        self.grants: dict[str, Grant] = {}  # role -> its grant in the current superstep
-        self.early: dict[int, list[Done]] = {}  # answers to supersteps not yet planned
-        self.passed: dict[int, dict[str, Grant]] = {}  # step -> grants roles passed on
-        # Sensors' next supersteps computed ahead (``protocol.Proposal``), taken when the
-        # plan grants exactly that; only if losing a sensor ends the run, as for passing
-        # grants on (see ``protocol.FORWARDERS``).
-        self.proposing = on_fault == "stop"
-        self.proposals: dict[str, Proposal] = {}
-        self.proposals_taken = 0
-        # messages of taken proposals, handed on with their receiver's next grant
-        self.relay: dict[str, list[tuple[Envelope, int]]] = {}
-        self.over = threading.Event()  # the coordinator has nothing left to grant
-        self.failure: str | None = None  # a protocol violation seen in a callback
-        self.progress_at = time.monotonic()
-        for key in [*(grant_key(n) for n in self.names), "ctl/prepare", "ctl/start",
-                    "ctl/finish", "ctl/abort"]:
+        for key in ["ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort", DROP_KEY]:
             bus.declare(key)
-        bus.subscribe(DONE_KEY, self._on_done)
+        bus.subscribe(STATUS_KEY)
+        bus.subscribe(OVER_KEY)
         bus.subscribe("ctl/ready")
         bus.subscribe("report/**", limit=None)  # a long run's report is big
         bus.subscribe("ctl/halt")
@@ -177,9 +140,7 @@ class Supervisor:
         deadline, last_arrival, seen = t0 + timeout, t0, 0
         last = 0.0
         while True:
-            ours = all(self.bus.matched(grant_key(n)) for n in self.names) and self.bus.matched(
-                "ctl/start"
-            )
+            ours = self.bus.matched("ctl/start")
             if ours and ready >= set(self._waited()):
                 return
             now = time.monotonic()
@@ -255,159 +216,52 @@ class Supervisor:
             raise RoleLost(first, self.lost[first], message)
         for role in new:
             self.dropped.add(role)
-            if self.coord is not None:
-                with self.lock:
-                    self.coord.drop(role)
-                    self._advance()
+            if self.clock == "virtual":
+                self.bus.publish(DROP_KEY, {"role": role})
             say(f"dectrig: {role} lost at plant time {self.lost[role]:.6f} s "
                 f"({states.get(role, 'crashed, killed or hung')}); going on without it")
 
-    # -- virtual time: the coordination, on zenoh's callback thread -------------------
-    def _on_done(self, msg: Inbound) -> None:
-        with self.lock:
-            if self.coord is None or self.over.is_set():
-                return  # the run is over (or never started): late answers are void
-            try:
-                if not isinstance(msg.body, dict):
-                    raise ValueError("not an answer")
-                done = done_from_wire(msg.body)
-                if done.name != msg.sender:
-                    raise ValueError("an answer for another role")
-            except (ValueError, KeyError, TypeError):
-                self.refused += 1
-                return
-            # Grants are passed on at most three times in a row (sensor -> controller ->
-            # plant -> sensors), so an answer is at most three supersteps ahead.
-            if not self.coord.step_no <= done.step <= self.coord.step_no + 3:
-                self.refused += 1
-                return
-            self.early.setdefault(done.step, []).append(done)
-            self._advance()
-
-    def _accept(self, done: Done, proposed: bool = False) -> None:
-        """Take an answer; ``proposed``: one computed ahead, which arrived with the role's
-        previous answer (the role sends nothing for this superstep)."""
-        assert self.coord is not None
-        try:
-            self.coord.done(done)
-        except RuntimeError:
-            self.refused += 1  # a role that was not asked, or answered twice
-            return
-        if done.ahead is not None and self.proposing:
-            self.proposals[done.name] = done.ahead
-        grant = self.grants.get(done.name)
-        if grant is not None and not proposed:
-            for dst, g in passed_on(grant, done).items():
-                self.passed.setdefault(g.step, {})[dst] = g
-        for dst, (n, _first) in done.sent.items():
-            self.acked[(done.name, dst)] = self.acked.get((done.name, dst), 0) + n
-        self.coord_messages += not proposed
-        self.progress_at = time.monotonic()
-        if done.name.startswith("sensor/"):
-            self.tx_so_far[done.name] = done.transmissions
-
-    def _advance(self) -> None:
-        """Take the answers of the current superstep; when it is complete, grant the next
-        (holding the lock)."""
-        coord = self.coord
-        assert coord is not None
-        try:
-            while True:
-                for done in self.early.pop(coord.step_no, []):
-                    self._accept(done)
-                if not coord.complete:
-                    return
-                grant = coord.plan()
-                if grant is None:
-                    self.over.set()
-                    return
-                if not self._grant(coord, grant):
-                    return
-        finally:
-            for dst, relayed in self.relay.items():  # receivers granted by someone else
-                self.bus.publish(grant_key(dst), {"relay": relay_to_wire(relayed)})
-                self.coord_messages += 1
-            self.relay = {}
-
-    def _grant(self, coord: Coordinator, grant: Grant) -> bool:
-        """Send a planned superstep to those of its roles nobody passed it on to, and take
-        the proposals it matches; False after a protocol violation."""
-        passed = self.passed.pop(grant.step, {})
-        self.grants = {}
-        taken: list[Proposal] = []
-        for name in grant.active:
-            proposal = self.proposals.pop(name, None)  # good for this grant only
-            g = passed.pop(name, None)
-            if g is not None:
-                if (g.t, g.expected[name], g.steps.get(name)) != (
-                        grant.t, grant.expected[name], grant.steps[name]):
-                    self._protocol_error(f"{name} was passed superstep {grant.step} at "
-                                         f"t = {g.t}, the coordinator planned t = {grant.t}")
-                    return False
-                self.grants[name] = g
-                continue
-            take = proposal is not None and proposal.matches(grant, name)
-            mine = coord.one(grant, name, proposed=take)
-            if take:
-                assert proposal is not None
-                taken.append(proposal)
-                self.proposals_taken += 1
-            self.grants[name] = mine
-            o = grant_to_wire(mine, name, self._cuts(name))
-            relayed = self.relay.pop(name, None)
-            if relayed:
-                o["relay"] = relay_to_wire(relayed)
-            self.bus.publish(grant_key(name), o)
-            self.coord_messages += 1
-        if set(passed) - self.dropped:
-            self._protocol_error(f"superstep {grant.step} was passed on to "
-                                 f"{sorted(passed)}, who are not due in it")
-            return False
-        for proposal in taken:
-            self._accept(replace(proposal.done, step=grant.step), proposed=True)
-            for env in proposal.sent:
-                self.relay.setdefault(env.dst, []).append((env, grant.step))
-        return True
-
-    def _cuts(self, name: str) -> dict[str, int] | None:
-        """What each dropped sensor sent to ``name`` that counts: up to its last
-        acknowledged step. The receiver voids the rest, so the cut does not depend on
-        timing."""
-        if not self.dropped:
-            return None
-        return {d: self.acked.get((d, name), 0) for d in sorted(self.dropped)}
-
-    def _protocol_error(self, what: str) -> None:
-        self.failure = f"virtual-time protocol violated: {what}"
-        self.over.set()
-
-    def _drive(self) -> None:
-        """Main thread while the callbacks run the clock: losses, timeouts, progress."""
-        coord = self.coord
-        assert coord is not None
+    def _drive(self) -> dict[str, Any]:
+        """Main thread while the controller's process runs the clock: losses, timeouts,
+        progress, until its result (``clock/over``)."""
         timeout = step_timeout(self.lease)
         last_progress = 0.0
-        with self.lock:
-            self._advance()
-        while not self.over.is_set():
+        status = self.clock_status
+        progress_at = time.monotonic()
+        while True:
             msg = self.bus.get(0.1)
+            t = float(status["t"])
             if msg is not None and msg.key == "@alive":
-                self._presence(msg, coord.t)
+                self._presence(msg, t)
+            elif msg is not None and msg.key in (STATUS_KEY, OVER_KEY):
+                o = msg.body
+                if msg.sender != COORDINATOR or not isinstance(o, dict):
+                    self.refused += 1
+                elif msg.key == OVER_KEY:
+                    return o
+                elif finite(o.get("t")) and count(o.get("step")):
+                    if o["step"] != status["step"]:
+                        progress_at = time.monotonic()
+                    status = self.clock_status = o
+                    tx = o.get("tx")
+                    if isinstance(tx, dict):
+                        self.tx_so_far.update({k: v for k, v in tx.items() if count(v)})
+                else:
+                    self.refused += 1
             elif msg is not None:
-                self._other(msg, coord.t)
-            self._check_lost(coord.t)
-            self._check_router(coord.t)
-            if time.monotonic() - self.progress_at > timeout:
-                silent = role_list(coord.waiting)
+                self._other(msg, t)
+            self._check_lost(t)
+            self._check_router(t)
+            if time.monotonic() - progress_at > timeout:
+                waiting = status.get("waiting")
+                silent = role_list(waiting) if isinstance(waiting, list) else ""
                 raise RunAborted(
-                    f"no answer to superstep {coord.step_no} (t = {coord.t}) within "
+                    f"no answer to superstep {status['step']} (t = {t}) within "
                     f"{timeout:.0f} s" + (f" from {silent}" if silent else "")
                 )
             if self.progress is not None and time.monotonic() - last_progress > 0.2:
                 last_progress = time.monotonic()
-                self.progress(coord.t, sum(self.tx_so_far.values()), None)
-        if self.failure is not None:
-            raise RunAborted(self.failure)
+                self.progress(t, sum(self.tx_so_far.values()), None)
 
     def _other(self, msg: Inbound, t: float) -> None:
         """A message on the supervisor's queue during the run (not a presence change)."""
@@ -422,19 +276,21 @@ class Supervisor:
         stopped: str | None
         final_steps: dict[str, int] | None = None
         if self.clock == "virtual":
-            # Sensors pass grants on only if losing one ends the run (see FORWARDERS).
-            self.coord = Coordinator(self.names, self.setup.duration,
-                                     passers=forwarders(self.names, self.on_fault == "stop"))
-            self.bus.publish("ctl/start", {"clock": "virtual", "ahead": self.proposing})
+            # Sensors pass grants on and propose only if losing one ends the run (see
+            # protocol.FORWARDERS).
+            self.bus.publish("ctl/start", {"clock": "virtual", "ahead": self.on_fault == "stop"})
             try:
-                self._drive()
-                t_end, stopped = self.coord.end_time, self.coord.halt
-                # every superstep planned reaches its role (a taken proposal's grant may
-                # come after this finish): a role reports once it has taken its last
-                final_steps = self.coord.taken()
+                over = self._drive()
+                try:
+                    t_end, stopped, final_steps, coordination = over_from_wire(over)
+                except ValueError:
+                    raise RunAborted("the controller ended the clock with a malformed "
+                                     "result") from None
+                if isinstance(over.get("failure"), str):
+                    raise RunAborted(over["failure"])
             except RoleLost as exc:  # --on-fault stop: end here, with what the others have
                 t_end, stopped = exc.t, str(exc)
-            coordination = {"rounds": self.coord.rounds, "messages": self.coord_messages}
+                coordination = {"rounds": self.clock_status["step"], "messages": None}
         else:
             start = time.time() + 0.3
             self.bus.publish("ctl/start", {"clock": "realtime", "wall0": start,
@@ -442,8 +298,6 @@ class Supervisor:
             t_end, stopped = self._wait_realtime(start)
             coordination = {"rounds": 0, "messages": 0}
         self._finishing = True
-        with self.lock:
-            self.over.set()  # late answers are void from here on
         self.bus.publish("ctl/finish", self.finish_message(t_end, stopped, final_steps))
         reports = self._collect_reports(t_end)
         transport: dict[str, dict[str, Any]] = {}

@@ -3,8 +3,11 @@
 Keys inside the run's namespace (``dectrig/<run_id>/``), and who publishes them::
 
     net/<role>          network messages to a role (envelopes)      plant, controller, sensors
-    clock/grant/<role>  a superstep for one role (virtual time)     supervisor
-    clock/done          a role's answer to a superstep              roles
+    clock/grant/<role>  a superstep for one role (virtual time)     controller (the clock's host)
+    clock/done          a role's answer to a superstep              plant, sensors
+    clock/status        the clock's heartbeat                       controller
+    clock/over          the clock's result                          controller
+    clock/drop          go on without a lost sensor                 supervisor
     ctl/prepare, ctl/start, ctl/finish, ctl/abort                   supervisor
     ctl/ready, ctl/halt                                             roles, logger
     report/<role>       a role's final results                      roles, logger
@@ -39,6 +42,21 @@ def grant_key(role: str) -> str:
 
 
 DONE_KEY = "clock/done"
+STATUS_KEY = "clock/status"
+OVER_KEY = "clock/over"
+DROP_KEY = "clock/drop"
+
+
+def over_from_wire(o: dict[str, Any]) -> tuple[float, str | None, dict[str, int],
+                                               dict[str, Any]]:
+    """The clock's result: (end time, why it stopped early or None, supersteps per role,
+    coordination counts); ValueError if malformed."""
+    t_end, halt, steps = o.get("t_end"), o.get("halt"), o.get("steps")
+    if not (finite(t_end) and (halt is None or isinstance(halt, str))
+            and isinstance(steps, dict) and all(count(v) for v in steps.values())
+            and count(o.get("rounds")) and count(o.get("messages"))):
+        raise ValueError("bad clock result")
+    return float(t_end), halt, dict(steps), {"rounds": o["rounds"], "messages": o["messages"]}
 
 
 def _none_if_inf(x: float) -> float | None:

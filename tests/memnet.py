@@ -14,11 +14,11 @@ from typing import Any
 
 from dectrig_net.admission import SUPERVISOR
 from dectrig_net.engine import simulate, summarize
-from dectrig_net.protocol import Coordinator, forwarders
 from dectrig_net.rolenode import RoleNode
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.supervisor import Supervisor
 from dectrig_net.transport import Inbound, decode, encode
+from dectrig_net.wire import OVER_KEY, over_from_wire
 
 Handler = Callable[[Inbound], None]
 
@@ -93,8 +93,9 @@ class MemoryBus:
 
 
 def networked(setup: Setup, seed: int, on_fault: str = "stop",
-              limit: int = 2_000_000) -> tuple[dict[str, Any], Supervisor]:
-    """The summary of a virtual-time run of the real processes' code over a MemoryNet."""
+              limit: int = 2_000_000) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The summary of a virtual-time run of the real processes' code over a MemoryNet,
+    and the clock's result (``clock/over``)."""
     net = MemoryNet(seed)
     names = role_names(setup.n)
     sup = Supervisor(setup, MemoryBus(net, SUPERVISOR), on_fault=on_fault)  # type: ignore[arg-type]
@@ -103,33 +104,31 @@ def networked(setup: Setup, seed: int, on_fault: str = "stop",
         node.obs = None  # no logger
         if node.name == "plant":
             node.runner.role.rate = 0.0  # type: ignore[attr-defined]
-    sup.coord = Coordinator(names, setup.duration,
-                            passers=forwarders(names, sup.proposing))
-    sup.bus.publish("ctl/start", {"clock": "virtual", "ahead": sup.proposing})
-    with sup.lock:
-        sup._advance()
+    sup.bus.publish("ctl/start", {"clock": "virtual", "ahead": on_fault == "stop"})
+    queue: deque[Inbound] = sup.bus.queue  # type: ignore[attr-defined]
+    over = None
     for _ in range(limit):
-        if sup.over.is_set() or not net.deliver_one():
+        if not net.deliver_one():
             break
         failed = [n.failure for n in nodes.values() if n.failure]
-        assert not failed and sup.failure is None, (failed, sup.failure)
-    assert sup.over.is_set() and sup.failure is None, ("stalled", sup.coord.step_no,
-                                                       sup.coord.waiting)
-    coord = sup.coord
-    with sup.lock:
-        sup.bus.publish("ctl/finish", sup.finish_message(coord.end_time, coord.halt,
-                                                         coord.taken()))
+        assert not failed, failed
+        if queue and queue[-1].key == OVER_KEY:
+            over = queue.pop().body
+            break
+    assert over is not None, "the clock stalled"
+    assert over["failure"] is None, over["failure"]
+    t_end, stopped, steps, coordination = over_from_wire(over)
+    sup.bus.publish("ctl/finish", sup.finish_message(t_end, stopped, steps))
     for _ in range(limit):  # what is still on its way, the reports last
         if not net.deliver_one():
             break
-    for msg in sup.bus.queue:
+    for msg in queue:
         if msg.key.startswith("report/"):
             sup._take_report(msg)
     assert set(sup.reports) == set(names), ("no report from", set(names) - set(sup.reports))
-    summary = summarize(setup, sup.reports, clock="virtual", end_time=coord.end_time,
-                        stopped=coord.halt,
-                        coordination={"rounds": coord.rounds, "messages": 0})
-    return summary, sup
+    summary = summarize(setup, sup.reports, clock="virtual", end_time=t_end, stopped=stopped,
+                        coordination=coordination)
+    return summary, over
 
 
 def simulated(setup: Setup) -> dict[str, Any]:

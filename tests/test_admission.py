@@ -74,15 +74,15 @@ def test_a_grant_passed_on_by_the_plant_rides_on_its_segment() -> None:
                                                      {"sensor/1": 12}))) is None
 
 
-def test_grants_come_from_the_supervisor_only() -> None:
+def test_grants_come_from_the_clocks_host_only() -> None:
     a = Admission("plant")
     g = Grant(2, 0.0, ("plant",), {"plant": 1})
     wire = grant_to_wire(g, "plant", {"sensor/3": 5})
-    assert a.supervisor_grant("controller", wire) is None
-    got = a.supervisor_grant("supervisor", wire)
+    assert a.clock_grant("supervisor", wire) is None
+    got = a.clock_grant("controller", wire)
     assert got is not None and got[1] == {"sensor/3": 5}
-    assert a.supervisor_grant("supervisor", {**wire, "step": True}) is None
-    assert a.supervisor_grant("supervisor", {**wire, "t": math.inf}) is None
+    assert a.clock_grant("controller", {**wire, "step": True}) is None
+    assert a.clock_grant("controller", {**wire, "t": math.inf}) is None
     assert a.refused == 3
 
 

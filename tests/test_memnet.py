@@ -38,20 +38,20 @@ def test_any_delivery_order_gives_the_simulated_run(
 ) -> None:
     setup = setup_of(name, 0.3, overrides)
     ref = simulated(setup)
-    got, sup = networked(setup, seed=order, on_fault=on_fault)
+    got, over = networked(setup, seed=order, on_fault=on_fault)
     assert comparable(got) == comparable(ref)
-    assert sup.coord is not None and sup.coord.rounds == ref["coordination"]["rounds"]
+    assert over["rounds"] == ref["coordination"]["rounds"]
 
 
 def test_every_transmission_after_the_first_is_a_taken_proposal() -> None:
     setup = setup_of("batch-reactor", 0.5)
     tx = sum(len(s["times"]) for s in simulated(setup)["sensors"])
-    stop, sup_stop = networked(setup, seed=3, on_fault="stop")
-    cont, sup_cont = networked(setup, seed=3, on_fault="continue")
+    stop, over_stop = networked(setup, seed=3, on_fault="stop")
+    cont, over_cont = networked(setup, seed=3, on_fault="continue")
     assert comparable(stop) == comparable(cont)
     # In an ideal batch reactor each transmission is a sensor alone in its superstep with
     # nothing new since its last answer; only the one at t = 0 comes before any answer.
     # Under --on-fault continue nothing is proposed (a lost sensor's proposal would make
     # the result depend on when the loss was noticed).
-    assert sup_stop.proposals_taken == tx - 1
-    assert sup_cont.proposals_taken == 0
+    assert over_stop["proposals"] == tx - 1
+    assert over_cont["proposals"] == 0

@@ -23,7 +23,8 @@ from test_robustness import comparable
 
 RECORD = 150  # messages recorded, then each injected three times
 # one receiver each: net/<role> (that role), clock/grant/<role> (that role),
-# clock/done (the supervisor); the injected count is then exactly what is refused
+# clock/done and clock/drop (the controller, the clock's host), clock/status and
+# clock/over (the supervisor); the injected count is then exactly what is refused
 KEYS = ("net/**", "clock/**")
 
 

@@ -510,7 +510,7 @@ def test_a_hung_sensor_stops_the_run_with_a_partial_summary() -> None:
 def run_keys(n: int) -> list[str]:
     roles = ["plant", "controller", *(f"sensor/{i}" for i in range(1, n + 1))]
     keys = [f"net/{r}" for r in roles] + [f"clock/grant/{r}" for r in roles]
-    keys += ["clock/done"] + [f"ctl/{c}" for c in
+    keys += ["clock/done", "clock/status", "clock/over", "clock/drop"] + [f"ctl/{c}" for c in
                               ("prepare", "ready", "start", "finish", "abort", "halt")]
     keys += [f"report/{r}" for r in roles] + [f"telemetry/{r}" for r in roles]
     keys += [f"status/{r}" for r in roles]
