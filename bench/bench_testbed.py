@@ -13,7 +13,8 @@ In one invocation it
    messages per sensor transmission, and ``wall / (transmissions x 3 x L)``
    against both L: three hops per transmission (sensor -> controller -> plant
    -> sensors' new segments) is the causal minimum (target <= 3 against the
-   lower L);
+   lower L); and the same run under ``--on-fault continue``, where sensors
+   neither propose nor pass grants on, for comparison;
 3. runs it in real time and prints p50 / p99 of the delay from each ideal
    trigger instant to the actual send (target p99 <= 5 L_peer), and of the
    actuation delay, a sensor's send to the plant applying the resulting input,
@@ -66,13 +67,13 @@ def raw_router(port: int) -> None:
         time.sleep(600)
 
 
-def raw_pong(mode: str, endpoint: str, count: int) -> None:
+def raw_pong(mode: str, endpoint: str, count: int, express: bool = True) -> None:
     """The far end: republish every ping from inside the subscriber callback."""
     import zenoh
 
     listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
     with zenoh.open(raw_config(mode, listen, [endpoint])) as s:
-        pub = s.declare_publisher(PONG_KEY, express=True)
+        pub = s.declare_publisher(PONG_KEY, express=express)
         seen = threading.Event()
         n = [0]
 
@@ -88,9 +89,10 @@ def raw_pong(mode: str, endpoint: str, count: int) -> None:
         del sub
 
 
-def raw_one_way(mode: str, pings: int) -> dict[str, float]:
+def raw_one_way(mode: str, pings: int, express: bool = True) -> dict[str, float]:
     """Half the round trip of a minimal zenoh ping-pong between two processes, as peers
-    (direct link, the router only for discovery) or as clients through the router."""
+    (direct link, the router only for discovery) or as clients through the router;
+    ``express``: each message sent at once, or through zenoh's batching queue."""
     import zenoh
 
     port = free_port()
@@ -100,7 +102,8 @@ def raw_one_way(mode: str, pings: int) -> dict[str, float]:
     far = None
     try:
         time.sleep(0.5)
-        far = subprocess.Popen([*here, "--raw-pong", mode, endpoint, str(pings + WARMUP)])
+        far = subprocess.Popen([*here, "--raw-pong", mode, endpoint, str(pings + WARMUP),
+                                str(int(express))])
         listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
         with zenoh.open(raw_config(mode, listen, [endpoint])) as s:
             got = threading.Event()
@@ -111,7 +114,7 @@ def raw_one_way(mode: str, pings: int) -> dict[str, float]:
                 got.set()
 
             sub = s.declare_subscriber(PONG_KEY, on_pong)
-            pub = s.declare_publisher(PING_KEY, express=True)
+            pub = s.declare_publisher(PING_KEY, express=express)
             deadline = time.monotonic() + 30.0
             while not pub.matching_status.matching:
                 if time.monotonic() > deadline:
@@ -240,7 +243,8 @@ def networked(*args: str) -> tuple[dict[str, Any], float]:
 
 def latencies(pings: int) -> dict[str, dict[str, float]]:
     return {
-        "peer": raw_one_way("peer", pings),
+        "peer express": raw_one_way("peer", pings),
+        "peer batched": raw_one_way("peer", pings, express=False),
         "router": raw_one_way("client", pings),
         "bus": bus_one_way(pings),
     }
@@ -251,7 +255,7 @@ def main() -> None:
         raw_router(int(sys.argv[2]))
         return
     if sys.argv[1:2] == ["--raw-pong"]:
-        raw_pong(sys.argv[2], sys.argv[3], int(sys.argv[4]))
+        raw_pong(sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5] == "1")
         return
     if sys.argv[1:2] == ["--bus-pong"]:
         bus_pong(sys.argv[2], int(sys.argv[3]))
@@ -265,13 +269,19 @@ def main() -> None:
 
     before = latencies(args.pings)
     virt, total = networked("--duration", str(args.duration))
+    # the same run without proposals or grants passed on by sensors (what --on-fault
+    # continue must do without): the protocol's own gain, side by side
+    plain, _ = networked("--duration", str(args.duration), "--on-fault", "continue")
     after = latencies(args.pings)
     L = {k: 0.5 * (before[k]["p50"] + after[k]["p50"]) for k in before}
+    # L_peer: the better of zenoh's two ways to send, whichever the Bus uses
+    L["peer"] = min(L["peer express"], L["peer batched"])
 
     print(f"one-way latency L = half a ping-pong round trip, 64 B, {args.pings} samples "
           "after a warm-up, before and after the runs:")
     labels = {
-        "peer": "plain zenoh, peer to peer",
+        "peer express": "plain zenoh, peer to peer",
+        "peer batched": "  the same, express=False",
         "router": "plain zenoh, through a router",
         "bus": "the project's Bus (sealed JSON)",
     }
@@ -280,7 +290,8 @@ def main() -> None:
             f"  {label:<32} p50 {1e6 * before[k]['p50']:7.1f} / {1e6 * after[k]['p50']:7.1f} us"
             f"   p99 {1e6 * before[k]['p99']:7.1f} / {1e6 * after[k]['p99']:7.1f} us"
         )
-    print(f"  the Bus costs {L['bus'] / L['peer']:.2f} x plain zenoh peer to peer")
+    print(f"  L_peer = the lower of the two peer figures, {1e6 * L['peer']:.1f} us; "
+          f"the Bus costs {L['bus'] / L['peer']:.2f} x that")
 
     tx = sum(s["transmissions"] for s in virt["sensors"])
     wall = float(virt["wall_time"])
@@ -302,6 +313,11 @@ def main() -> None:
             f"  wall / (tx x 3 x L_{k:<6})     {wall / (tx * 3 * L[k]):8.2f}  "
             f"(L = {1e6 * L[k]:.1f} us; target <= 3 against the lower)"
         )
+    pwall, pcoord = float(plain["wall_time"]), plain["coordination"]
+    print("  the same with --on-fault continue (no proposals, sensors pass nothing on):")
+    print(f"    wall {pwall:.2f} s, {pcoord['messages'] / tx:.2f} coordination messages per tx, "
+          f"wall / (tx x 3 x L_peer) {pwall / (tx * 3 * L['peer']):.2f}; "
+          f"proposals make the run {pwall / wall:.2f} x faster")
 
     rt, rt_total = networked(
         "--clock", "realtime", "--speed", str(args.speed), "--duration", str(args.rt_duration)

@@ -59,7 +59,8 @@ class Coordination:
         self.proposals: dict[str, Proposal] = {}
         self.relay: dict[str, list[tuple[Envelope, int]]] = {}
         self.acked: dict[tuple[str, str], int] = {}  # (src, dst) -> messages acknowledged
-        self.dropped: set[str] = set()
+        self.dropped: dict[str, float] = {}  # sensor -> the time the clock went on without it
+        self.stopped_at: float | None = None
         self.tx: dict[str, int] = {}  # sensor -> transmissions so far
         self.messages = 0  # coordination messages sent and received
         self.proposals_taken = 0
@@ -87,17 +88,24 @@ class Coordination:
         """Go on without a lost sensor (``--on-fault continue``)."""
         if role in self.dropped or role not in self.coord.names:
             return
-        self.dropped.add(role)
+        self.dropped[role] = self.coord.t
         self.coord.drop(role)
         self._advance()
 
+    def stop(self) -> None:
+        """End here (a role was lost under ``--on-fault stop``)."""
+        if not self.over:
+            self.over, self.stopped_at = True, self.coord.t
+
     def status(self) -> dict[str, Any]:
         c = self.coord
-        return {"t": c.t, "step": c.step_no, "waiting": c.waiting, "tx": dict(self.tx)}
+        return {"t": c.t, "step": c.step_no, "waiting": c.waiting, "tx": dict(self.tx),
+                "dropped": dict(self.dropped)}
 
     def result(self) -> dict[str, Any]:
         c = self.coord
-        return {"t_end": c.end_time, "halt": c.halt, "rounds": c.rounds,
+        t_end = c.end_time if self.stopped_at is None else self.stopped_at
+        return {"t_end": t_end, "halt": c.halt, "rounds": c.rounds,
                 "messages": self.messages, "steps": c.taken(), "failure": self.failure,
                 "proposals": self.proposals_taken}
 
@@ -167,7 +175,7 @@ class Coordination:
             self.grants[name] = mine
             self.send(name, mine, self._cuts(name), self.relay.pop(name, []))
             self.messages += name != self.local
-        if set(passed) - self.dropped:
+        if set(passed) - set(self.dropped):
             self._violated(f"superstep {grant.step} was passed on to {sorted(passed)}, "
                            "who are not due in it")
             return False

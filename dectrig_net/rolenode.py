@@ -216,7 +216,11 @@ class RoleNode:
                     or not isinstance(o.get("role"), str) or self.coordination is None):
                 self.admission.refused += 1
                 return
-            self.coordination.drop(o["role"])
+            if o.get("stop") is True:
+                self.coordination.stop()
+            else:
+                self.coordination.drop(o["role"])
+            self.bus.publish(STATUS_KEY, self.coordination.status())  # the supervisor waits
             self._pump()
 
     def _clock_over(self) -> None:

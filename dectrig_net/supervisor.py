@@ -75,8 +75,9 @@ class Supervisor:
         self.tx_so_far: dict[str, int] = {}
         self.lag_now: dict[str, float] = {}  # real time: each role's last reported lag
         self.logger_report: dict[str, Any] | None = None
-        # virtual time: the controller's last heartbeat of the clock
+        # virtual time: the controller's last heartbeat of the clock, and its result
         self.clock_status: dict[str, Any] = {"t": 0.0, "step": 0, "waiting": []}
+        self.clock_over: dict[str, Any] | None = None
         self.reports: dict[str, dict[str, Any]] = {}
         for key in ["ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort", DROP_KEY]:
             bus.declare(key)
@@ -213,55 +214,95 @@ class Supervisor:
                 f"role {first} disappeared at plant time {self.lost[first]:.6f} s ({how})"
             )
         if self.on_fault != "continue":
+            if self.clock == "virtual":
+                # The clock stops where it is, and that is the time of the loss.
+                self.bus.publish(DROP_KEY, {"role": first, "stop": True})
+                over = self._clock_reply(lambda key, o: key == OVER_KEY)
+                if over is not None and finite(over.get("t_end")):
+                    for r in new:
+                        self.lost[r] = float(over["t_end"])
+                    message = (f"role {first} disappeared at plant time "
+                               f"{self.lost[first]:.6f} s ({how})")
             raise RoleLost(first, self.lost[first], message)
         for role in new:
             self.dropped.add(role)
             if self.clock == "virtual":
+                # The clock goes on without it from where it is: that is the time of loss.
                 self.bus.publish(DROP_KEY, {"role": role})
+                status = self._clock_reply(
+                    lambda key, o, r=role: isinstance(o.get("dropped"), dict)
+                    and r in o["dropped"])
+                if status is not None and finite(status["dropped"][role]):
+                    self.lost[role] = float(status["dropped"][role])
             say(f"dectrig: {role} lost at plant time {self.lost[role]:.6f} s "
                 f"({states.get(role, 'crashed, killed or hung')}); going on without it")
+
+    def _clock_reply(self, want: Callable[[str, dict[str, Any]], bool],
+                     timeout: float = 5.0) -> dict[str, Any] | None:
+        """Virtual time: the clock's next message that ``want`` accepts (None if it does
+        not come in time), handling everything else on the way."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.get(0.05)
+            if msg is None:
+                continue
+            o = self._handle(msg)
+            if o is not None and want(msg.key, o):
+                return o
+        return None
+
+    def _handle(self, msg: Inbound) -> dict[str, Any] | None:
+        """A message during a virtual-time run; the clock's, if it is one."""
+        t = float(self.clock_status["t"])
+        if msg.key == "@alive":
+            self._presence(msg, t)
+            return None
+        if msg.key not in (STATUS_KEY, OVER_KEY):
+            self._other(msg, t)
+            return None
+        o = msg.body
+        if msg.sender != COORDINATOR or not isinstance(o, dict):
+            self.refused += 1
+            return None
+        if msg.key == OVER_KEY:
+            self.clock_over = o
+        elif finite(o.get("t")) and count(o.get("step")):
+            self.clock_status = o
+            tx = o.get("tx")
+            if isinstance(tx, dict):
+                self.tx_so_far.update({k: v for k, v in tx.items() if count(v)})
+        else:
+            self.refused += 1
+            return None
+        return o
 
     def _drive(self) -> dict[str, Any]:
         """Main thread while the controller's process runs the clock: losses, timeouts,
         progress, until its result (``clock/over``)."""
         timeout = step_timeout(self.lease)
         last_progress = 0.0
-        status = self.clock_status
-        progress_at = time.monotonic()
-        while True:
+        step, progress_at = -1, time.monotonic()
+        while self.clock_over is None:
             msg = self.bus.get(0.1)
+            if msg is not None:
+                self._handle(msg)
+            status = self.clock_status
             t = float(status["t"])
-            if msg is not None and msg.key == "@alive":
-                self._presence(msg, t)
-            elif msg is not None and msg.key in (STATUS_KEY, OVER_KEY):
-                o = msg.body
-                if msg.sender != COORDINATOR or not isinstance(o, dict):
-                    self.refused += 1
-                elif msg.key == OVER_KEY:
-                    return o
-                elif finite(o.get("t")) and count(o.get("step")):
-                    if o["step"] != status["step"]:
-                        progress_at = time.monotonic()
-                    status = self.clock_status = o
-                    tx = o.get("tx")
-                    if isinstance(tx, dict):
-                        self.tx_so_far.update({k: v for k, v in tx.items() if count(v)})
-                else:
-                    self.refused += 1
-            elif msg is not None:
-                self._other(msg, t)
+            if status["step"] != step:
+                step, progress_at = status["step"], time.monotonic()
             self._check_lost(t)
             self._check_router(t)
-            if time.monotonic() - progress_at > timeout:
+            if self.clock_over is None and time.monotonic() - progress_at > timeout:
                 waiting = status.get("waiting")
                 silent = role_list(waiting) if isinstance(waiting, list) else ""
                 raise RunAborted(
-                    f"no answer to superstep {status['step']} (t = {t}) within "
+                    f"no answer to superstep {step} (t = {t}) within "
                     f"{timeout:.0f} s" + (f" from {silent}" if silent else "")
                 )
             if self.progress is not None and time.monotonic() - last_progress > 0.2:
                 last_progress = time.monotonic()
                 self.progress(t, sum(self.tx_so_far.values()), None)
+        return self.clock_over
 
     def _other(self, msg: Inbound, t: float) -> None:
         """A message on the supervisor's queue during the run (not a presence change)."""
@@ -290,7 +331,9 @@ class Supervisor:
                     raise RunAborted(over["failure"])
             except RoleLost as exc:  # --on-fault stop: end here, with what the others have
                 t_end, stopped = exc.t, str(exc)
-                coordination = {"rounds": self.clock_status["step"], "messages": None}
+                over = self.clock_over or {}
+                coordination = {"rounds": over.get("rounds", self.clock_status["step"]),
+                                "messages": over.get("messages")}
         else:
             start = time.time() + 0.3
             self.bus.publish("ctl/start", {"clock": "realtime", "wall0": start,
