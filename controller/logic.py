@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from dectrig_net.design import DesignError, Gamma, update_bound
+from dectrig_net.design import Gamma, update_bound
+from dectrig_net.errors import DesignError
 from dectrig_net.protocol import Envelope, Out
 from dectrig_net.systems import ControlSystem, Vector
 

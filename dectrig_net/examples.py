@@ -17,8 +17,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from dectrig_net.design import (
-    DesignError,
+from dectrig_net.errors import DesignError
+from dectrig_net.lyapunov import (
     as_finite_array,
     check_hurwitz,
     lyapunov_P,

@@ -22,6 +22,17 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dectrig_net.errors import DesignError
+from dectrig_net.lyapunov import (
+    as_finite_array,
+    check_hurwitz,
+    lyapunov_P,
+    quadratic_max_on_sphere,
+    validated_Q,
+    validated_sigma,
+    validated_theta,
+)
+
 Vector = NDArray[np.float64]
 Matrix = NDArray[np.float64]
 
@@ -80,8 +91,6 @@ class QuadraticLyapunov:
         return 2.0 * self.P @ np.asarray(x, dtype=float)
 
     def V_max_on_sphere(self, center: Vector, radius: float) -> float:
-        from dectrig_net.design import quadratic_max_on_sphere  # design imports this module
-
         return quadratic_max_on_sphere(self.P, center, radius)
 
 
@@ -97,7 +106,7 @@ class LinearSystem(QuadraticLyapunov):
     * ``L_i = |r_i(A+BK)|``, ``D_i = |r_i(BK)|`` (Euclidean norms of the i-th rows).
 
     ``B`` may be given 1-D (a single input column) and ``K`` 1-D (a single input row).
-    Bad input raises :class:`dectrig_net.design.DesignError` naming the scenario key.
+    Bad input raises :class:`dectrig_net.errors.DesignError` naming the scenario key.
     """
 
     def __init__(
@@ -109,18 +118,6 @@ class LinearSystem(QuadraticLyapunov):
         theta: ArrayLike | None = None,
         sigma: float = 0.9,
     ) -> None:
-        # imported here, not at module level: design imports scenario, and a scenario
-        # loader importing this module must not see a half-initialised import cycle.
-        from dectrig_net.design import (
-            DesignError,
-            as_finite_array,
-            check_hurwitz,
-            lyapunov_P,
-            validated_Q,
-            validated_sigma,
-            validated_theta,
-        )
-
         A_ = as_finite_array(A, "system.A", ndim=2)
         n = A_.shape[0]
         if A_.shape != (n, n) or n == 0:

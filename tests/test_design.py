@@ -17,15 +17,15 @@ import scipy.optimize
 
 from dectrig_net.design import (
     Design,
-    DesignError,
     Gamma,
     check_update_scheme,
     compute_design,
-    quadratic_max_on_sphere,
     tau,
     update_bound,
 )
+from dectrig_net.errors import DesignError
 from dectrig_net.examples import batch_reactor, cubic_example
+from dectrig_net.lyapunov import quadratic_max_on_sphere
 from dectrig_net.scenario import ScenarioError
 from dectrig_net.systems import ControlSystem, LinearSystem
 

@@ -1,0 +1,86 @@
+"""Building a scenario's system: the LTI matrices, a family's, or a user's factory
+``module:function`` imported and called."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from typing import cast
+
+import numpy as np
+
+from dectrig_net.errors import ScenarioError
+from dectrig_net.families import FAMILY_KINDS
+from dectrig_net.scenario import checks as ck
+from dectrig_net.scenario.spec import Scenario
+from dectrig_net.systems import ControlSystem, LinearSystem
+
+
+def build_system(scenario: Scenario) -> ControlSystem:
+    """The scenario's :class:`~dectrig_net.systems.ControlSystem`.
+
+    ``lti``: ``LinearSystem(A, B, K, Q=..., theta=..., sigma=...)``. ``python``: the
+    factory ``module:function`` imported now and called as
+    ``factory(Q=..., theta=..., sigma=..., **params)`` (Q, theta as float arrays).
+    Failures raise :class:`ScenarioError` (design problems keep their own
+    :class:`~dectrig_net.errors.DesignError`, itself a ScenarioError).
+    """
+
+    n = scenario.n
+    spec = scenario.system
+    Q = np.eye(n) if scenario.design.Q is None else np.array(scenario.design.Q, dtype=float)
+    theta = np.array(scenario.design.theta, dtype=float)
+    sigma = float(scenario.design.sigma)
+    if spec.kind in ("lti", *FAMILY_KINDS):
+        if spec.A is None or spec.B is None or spec.K is None:
+            raise ScenarioError("system", 'kind = "lti" needs A, B and K')
+        A = np.array(spec.A, dtype=float)
+        B = np.array(spec.B, dtype=float)
+        K = np.array(spec.K, dtype=float)
+        return LinearSystem(A, B, K, Q=Q, theta=theta, sigma=sigma)
+
+    factory = _import_factory(spec.factory or "")
+    try:
+        system = factory(Q=Q, theta=theta, sigma=sigma, **spec.params)
+    except ScenarioError:
+        raise
+    except Exception as exc:
+        raise ScenarioError(
+            "system.factory", f"{spec.factory} raised {type(exc).__name__}: {exc}"
+        ) from exc
+    if not isinstance(system, ControlSystem):
+        raise ScenarioError(
+            "system.factory",
+            f"expected {spec.factory} to return a ControlSystem, got {type(system).__name__}",
+        )
+    if system.n != n:
+        raise ScenarioError(
+            "initial.x0",
+            f"expected {system.n} values ({spec.factory} builds a system with n = {system.n}), "
+            f"got {n}",
+        )
+    return system
+
+
+def _import_factory(ref: str) -> Callable[..., object]:
+    if not ck.valid_factory(ref):
+        raise ScenarioError("system.factory", f'expected "module:function", got {ck.describe(ref)}')
+    module_name, function_name = ref.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:
+        raise ScenarioError(
+            "system.factory",
+            f"cannot import module {module_name!r} (for {ref!r}): {type(exc).__name__}: {exc}",
+        ) from exc
+    function = getattr(module, function_name, None)
+    if function is None:
+        raise ScenarioError(
+            "system.factory",
+            f"cannot import {ref!r}: module {module_name!r} has no attribute {function_name!r}",
+        )
+    if not callable(function):
+        raise ScenarioError(
+            "system.factory", f"cannot import {ref!r}: {function_name!r} is not callable"
+        )
+    return cast("Callable[..., object]", function)
