@@ -28,8 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from naive_reference import naive_decentralized
 
 from dectrig_net.engine import simulate
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
+from dectrig_net.setup import prepare
 
 
 def timed(fn: Any) -> tuple[float, float, Any]:

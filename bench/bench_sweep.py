@@ -27,8 +27,8 @@ import time
 
 from dectrig_net import experiments as ex
 from dectrig_net.engine import simulate
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import apply_overrides, load_scenario
+from dectrig_net.setup import prepare
 
 LOSS = 'network.sensor_to_controller.loss={ model = "bernoulli", p = 0.1 }'
 

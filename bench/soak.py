@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from dectrig_net.launcher import Launch
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
+from dectrig_net.setup import prepare
 
 
 def rss_kib(pid: int) -> int | None:

@@ -27,6 +27,7 @@ from dectrig_net.design import Gamma, update_bound
 from dectrig_net.errors import DesignError
 from dectrig_net.protocol import Envelope, Out
 from dectrig_net.systems import ControlSystem, Vector
+from dectrig_net.topology import sensor_name
 
 
 class ControllerLogic:
@@ -106,7 +107,7 @@ class ControllerLogic:
         rec = {"time": t, "w": self.w.tolist(), "T": self.T.tolist(), "V_s": self.V_s}
         self.updates.append(rec)
         body = {"w": self.w.tolist(), "T": self.T.tolist(), "V_s": self.V_s}
-        out = [Out("params", f"sensor/{i}", body) for i in range(1, self.system.n + 1)]
+        out = [Out("params", sensor_name(i), body) for i in range(1, self.system.n + 1)]
         out.append(Out("obs", "", {"kind": "params", "t": t, **body}))
         return out
 

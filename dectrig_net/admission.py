@@ -4,7 +4,7 @@ The transport has already checked that a message is authentic and fresh (``auth`
 knows who sealed it and on which key. On top of that a role admits
 
 * a network message (envelope) only if it is addressed to this role, its claimed source
-  is the process that sealed it, the route is in the topology (``ROUTES``), a sensor
+  is the process that sealed it, the route is in the topology (``topology.ROUTES``), a sensor
   speaks only for its own index, its times are ordered (sent <= deliver), and its body
   is usable (``protocol.validate_body``);
 * a grant only from the supervisor on ``clock/grant/<role>``, or passed on by a role
@@ -23,27 +23,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dectrig_net.protocol import Envelope, Grant, finite, validate_body
+from dectrig_net.topology import ROUTES, role_class, sensor_index
 from dectrig_net.wire import envelope_from_wire, grant_from_wire
 
 SUPERVISOR = "supervisor"
-
-# (sender class, receiver class, kind): who may send what to whom.
-ROUTES = frozenset(
-    {
-        ("sensor", "controller", "tx"),
-        ("controller", "plant", "u"),
-        ("controller", "sensor", "params"),
-        ("plant", "sensor", "segment"),
-    }
-)
-
-
-def role_class(name: str) -> str:
-    return "sensor" if name.startswith("sensor/") else name
-
-
-def sensor_index(name: str) -> int:
-    return int(name.split("/", 1)[1])
 
 
 @dataclass

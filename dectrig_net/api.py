@@ -18,6 +18,7 @@ import numpy as np
 from dectrig_net import experiments as ex
 from dectrig_net.scenario import Scenario, apply_overrides
 from dectrig_net.scenario import load_scenario as _load
+from dectrig_net.setup import prepare
 
 
 def load_scenario(
@@ -36,8 +37,6 @@ def override(scenario: Scenario | str, overrides: dict[str, Any]) -> Scenario:
 
 def design(scenario: Scenario | str) -> Any:
     """The scenario's design (P, w_i, T_i, ...): :class:`dectrig_net.design.Design`."""
-    from dectrig_net.roles import prepare
-
     return prepare(override(scenario, {})).design
 
 
@@ -73,8 +72,6 @@ def simulate(
     """One in-process run (``dectrig simulate``). ``sample=dt``: also x(t) and V(t) at
     t = 0, dt, 2 dt, ... (linear between the plant's telemetry rows, which are 1 ms apart:
     exact where t is a whole number of ms)."""
-    from dectrig_net.roles import prepare
-
     setup = prepare(override(scenario, overrides or {}), seed=seed, duration=duration)
     summary, (t, x, V) = ex.simulate_with_samples(setup)
     times = [np.asarray(s["times"], dtype=float) for s in summary["sensors"]]

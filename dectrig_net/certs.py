@@ -29,6 +29,8 @@ from typing import Annotated
 
 import typer
 
+from dectrig_net.exits import fail
+
 CA_NAME = "ca"
 DEFAULT_DAYS = 365
 NAME_RE = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?$")
@@ -223,8 +225,7 @@ DaysOpt = Annotated[int, typer.Option("--days", help="Validity in days.")]
 
 
 def _fail(exc: Exception) -> typer.Exit:
-    typer.echo(f"error: {exc}", err=True)
-    return typer.Exit(2)
+    return fail(str(exc))
 
 
 @certs_app.command("init")

@@ -16,8 +16,10 @@ from typing import Annotated, Any
 import typer
 
 from dectrig_net.certs import certs_app
+from dectrig_net.exits import fail
 from dectrig_net.faults import DEFAULT_LEASE
 from dectrig_net.scenario import ScenarioError, describe_builtins, load_scenario, to_toml
+from dectrig_net.topology import sensor_name
 
 app = typer.Typer(
     add_completion=False,
@@ -94,18 +96,13 @@ def _check_clock_options(clock: str, speed: float) -> None:
         raise fail(f"--speed: expected a number in [0.001, 1000], got {speed}")
 
 
-def fail(message: str, code: int = 2) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(code)
-
-
 def _setup(
     scenario: str,
     seed: int | None = None,
     duration: float | None = None,
     overrides: list[str] | None = None,
 ) -> Any:
-    from dectrig_net.roles import prepare
+    from dectrig_net.setup import prepare
 
     try:
         scn = load_scenario(scenario)
@@ -550,7 +547,7 @@ def sensor(
     setup = _setup(scenario, seed, duration)
     if not 1 <= index <= setup.n:
         raise fail(f"--index: expected 1..{setup.n}, got {index}")
-    _role(setup, f"sensor/{index}", connect, run_id, lease, direct)
+    _role(setup, sensor_name(index), connect, run_id, lease, direct)
 
 
 @app.command()

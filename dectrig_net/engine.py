@@ -12,8 +12,9 @@ from collections.abc import Callable
 from typing import Any
 
 from dectrig_net.protocol import Coordinator, Out, RoleRunner
-from dectrig_net.roles import Setup, make_runner, role_names
+from dectrig_net.setup import Setup, make_runner
 from dectrig_net.summary import build_summary, malformed_count, sensor_entry
+from dectrig_net.topology import role_names, sensor_name
 
 Observer = Callable[[str, list[Out]], None]
 
@@ -46,7 +47,7 @@ def summarize(
         malformed[name] = malformed_count(rep)
     for i in range(1, setup.n + 1):
         rep = reports.get(
-            f"sensor/{i}",
+            sensor_name(i),
             {"times": [], "w": float(setup.design.w[i - 1]), "T": float(setup.sensor_T()[i - 1])},
         )
         extra: dict[str, Any] = {}

@@ -43,7 +43,10 @@ from typing import Any
 
 import numpy as np
 
+from dectrig_net import __version__
+from dectrig_net.engine import simulate
 from dectrig_net.scenario import Scenario, ScenarioError, apply_overrides, to_toml
+from dectrig_net.setup import prepare
 
 RUN_LIMIT = 10_000  # runs (grid points x seeds) allowed without --yes
 COMBINATIONS_CHECKED = 1_000  # grids up to this many points have each point built up front
@@ -284,8 +287,6 @@ class Plan:
         return hashlib.sha256(f"{self.job.key}\n{grid}".encode()).hexdigest()[:16]
 
     def meta(self, *, complete: bool, done: int) -> dict[str, Any]:
-        from dectrig_net import __version__
-
         return {
             "format": TABLE_FORMAT,
             "version": __version__,
@@ -344,8 +345,6 @@ def check_plan(plan: Plan, *, limit: int = RUN_LIMIT, yes: bool = False) -> None
             f"{plan.runs} runs ({plan.grid.size} grid points x {len(plan.seeds)} seeds) exceed "
             f"the limit of {limit}; pass --yes to run them anyway",
         )
-    from dectrig_net.roles import prepare
-
     # Each value alone first, so that an unknown key or a bad value is named precisely.
     for key, vals in zip(plan.grid.keys, plan.grid.values, strict=True):
         for v in vals:
@@ -365,8 +364,6 @@ def check_plan(plan: Plan, *, limit: int = RUN_LIMIT, yes: bool = False) -> None
 
 
 def _checked(job: Job, overrides: tuple[str, ...], where: str) -> Scenario:
-    from dectrig_net.roles import prepare
-
     try:
         scn = apply_overrides(job.base, overrides)
         if len(overrides) == 1:
@@ -398,8 +395,6 @@ _SETUP_CACHE: dict[tuple[str, tuple[str, ...]], Any] = {}
 
 def _setup_for(job: Job, overrides: tuple[str, ...], seed: int) -> Any:
     """The point's Setup, built once per worker and point (the seed does not change it)."""
-    from dectrig_net.roles import prepare
-
     key = (job.key, overrides)
     setup = _SETUP_CACHE.get(key)
     if setup is None:
@@ -442,8 +437,6 @@ class VRecorder:
 
 def simulate_with_samples(setup: Any) -> tuple[dict[str, Any], tuple[np.ndarray, ...]]:
     """The summary and the plant's (t, x, V) telemetry of one in-process run."""
-    from dectrig_net.engine import simulate
-
     rec = VRecorder()
     summary = simulate(setup, rec)
     return summary, rec.arrays()
@@ -547,7 +540,7 @@ _CHILD: list[subprocess.Popen[bytes]] = []
 
 def run_networked(setup: Any) -> dict[str, Any]:
     """One run on the zenoh testbed in virtual time: ``dectrig run FILE --json --no-viz``."""
-    from dectrig_net.launcher import cli_command
+    from dectrig_net.launcher import cli_command  # imports zenoh: only for --testbed runs
 
     timeout = 120.0 + 30.0 * setup.duration
     with tempfile.TemporaryDirectory(prefix="dectrig-sweep-") as tmp:

@@ -6,6 +6,8 @@ import os
 import signal
 from typing import Any
 
+from dectrig_net.topology import is_sensor, sensor_index, sensor_name
+
 # zenoh's own transport lease: a process that stops answering (hung, SIGSTOP) is dropped
 # by its peers after this long, which removes its liveliness token.
 DEFAULT_LEASE = 10.0
@@ -62,15 +64,16 @@ def role_wait(processes: int) -> float:
 def role_list(names: list[str]) -> str:
     """``sensor/3-5, sensor/9, plant``: many sensors in ranges, so that a message about
     64 of them stays one readable line."""
-    sensors = sorted(int(n.split("/")[1]) for n in names if n.startswith("sensor/"))
-    others = sorted(n for n in names if not n.startswith("sensor/"))
+    sensors = sorted(sensor_index(n) for n in names if is_sensor(n))
+    others = sorted(n for n in names if not is_sensor(n))
     parts: list[str] = []
     i = 0
     while i < len(sensors):
         j = i
         while j + 1 < len(sensors) and sensors[j + 1] == sensors[j] + 1:
             j += 1
-        parts.append(f"sensor/{sensors[i]}" if i == j else f"sensor/{sensors[i]}-{sensors[j]}")
+        first = sensor_name(sensors[i])
+        parts.append(first if i == j else f"{first}-{sensors[j]}")
         i = j + 1
     return ", ".join([*others, *parts])
 

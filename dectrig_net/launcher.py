@@ -36,11 +36,12 @@ from dectrig_net.auth import new_run_key
 from dectrig_net.console import say
 from dectrig_net.faults import DEFAULT_LEASE, RunAborted, install_signal_handlers
 from dectrig_net.rolenode import run_role
-from dectrig_net.roles import Setup, role_names
 from dectrig_net.scenario import to_toml
+from dectrig_net.setup import Setup
 from dectrig_net.supervisor import supervise
 from dectrig_net.timings import ENV as TIMINGS_ENV
 from dectrig_net.timings import mark
+from dectrig_net.topology import role_names
 from dectrig_net.transport import RUN_KEY_ENV, open_router
 
 ROUTER_START_TIMEOUT = 10.0

@@ -32,15 +32,10 @@ from dectrig_net.faults import (
     step_timeout,
 )
 from dectrig_net.protocol import Envelope, Grant, Out, passed_on
-from dectrig_net.roles import (
-    C2P_LINK,
-    Setup,
-    c2s_link,
-    make_runner,
-    s2c_link,
-    sensor_name,
-)
+from dectrig_net.setup import Setup, make_runner
 from dectrig_net.stats import DelayHistogram
+from dectrig_net.topology import destinations as _destinations
+from dectrig_net.topology import link_name
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
 from dectrig_net.wire import DONE_KEY, done_to_wire, envelope_to_wire, grant_key, net_key
 
@@ -49,19 +44,12 @@ OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
 
 
 def destinations(setup: Setup, name: str) -> list[str]:
-    sensors = [sensor_name(i) for i in range(1, setup.n + 1)]
-    return {"plant": sensors, "controller": ["plant", *sensors]}.get(name, ["controller"])
+    return _destinations(name, setup.n)
 
 
 def link_in(name: str, env: Envelope) -> str | None:
     """The emulated link a message to ``name`` came over (sensing has none)."""
-    if env.kind == "tx":
-        return s2c_link(int(env.src.split("/")[-1]))
-    if env.kind == "u":
-        return C2P_LINK
-    if env.kind == "params":
-        return c2s_link(int(name.split("/")[-1]))
-    return None
+    return link_name(env.kind, env.src, name)
 
 
 class RoleNode:

@@ -29,8 +29,9 @@ from dectrig_net.faults import (
     step_timeout,
 )
 from dectrig_net.protocol import Coordinator, Done, Grant, finite, forwarders, passed_on
-from dectrig_net.roles import Setup, role_names
+from dectrig_net.setup import Setup
 from dectrig_net.stats import DelayHistogram
+from dectrig_net.topology import role_names
 from dectrig_net.transport import Bus, Inbound, run_key
 from dectrig_net.wire import DONE_KEY, count, done_from_wire, grant_key, grant_to_wire
 

@@ -23,6 +23,7 @@ from scipy.linalg import expm
 from dectrig_net.protocol import Envelope, Out
 from dectrig_net.segments import NODES, TO_COEFFS, Segment, node_offsets
 from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, Vector
+from dectrig_net.topology import sensor_name
 
 DIVERGED = 1e100  # |x| beyond this: V = x'Px would overflow float64 (about 1e308)
 TELEMETRY_RATE = 1000.0  # rows per plant second: dense enough for the paper's figures
@@ -96,7 +97,7 @@ class PlantLogic:
         self.prop = Propagator(system, segment)
         self.full = full_state_sensing
         self._comps = tuple(range(self.n))
-        self._sensors = [f"sensor/{i + 1}" for i in range(self.n)]
+        self._sensors = [sensor_name(i + 1) for i in range(self.n)]
         self.seg: Segment | None = None
         self.seg_end = 0.0  # first event: the initial segment at t = 0
         self.rate = telemetry_rate

@@ -21,6 +21,7 @@ import numpy as np
 from dectrig_net.protocol import Envelope, Out
 from dectrig_net.segments import Segment, first_crossing, first_level_crossing
 from dectrig_net.systems import Vector
+from dectrig_net.topology import sensor_name
 
 
 class SensorLogic:
@@ -38,7 +39,7 @@ class SensorLogic:
         accumulation_window: float = 1e-6,
     ) -> None:
         self.index = index  # 1-based, as in the paper
-        self.name = f"sensor/{index}"
+        self.name = sensor_name(index)
         self.trigger = trigger
         self.w = float(w)
         self.T = float(T)

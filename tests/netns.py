@@ -492,8 +492,8 @@ def dectrig(*args: str) -> list[str]:
 
 
 def sensor_count(scenario: str) -> int:
-    from dectrig_net.roles import prepare
     from dectrig_net.scenario import load_scenario
+    from dectrig_net.setup import prepare
 
     return int(prepare(load_scenario(scenario)).n)
 

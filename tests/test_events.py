@@ -10,8 +10,8 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from dectrig_net.engine import simulate
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
+from dectrig_net.setup import prepare
 
 BATCH = load_scenario("batch-reactor")
 

@@ -23,8 +23,8 @@ from dectrig_net.feedback import (
     long_run_warning,
     short_dwell_notes,
 )
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import apply_overrides, load_scenario, to_toml
+from dectrig_net.setup import prepare
 
 ROOT = Path(__file__).resolve().parents[1]
 

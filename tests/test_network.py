@@ -247,8 +247,8 @@ IMPAIRED_ARGS = (
 
 def impaired_simulated() -> dict[str, Any]:
     from dectrig_net.engine import simulate
-    from dectrig_net.roles import prepare
     from dectrig_net.scenario import apply_overrides, load_scenario
+    from dectrig_net.setup import prepare
 
     scn = apply_overrides(load_scenario("batch-reactor"), IMPAIRED_SET)
     return simulate(prepare(scn, duration=3.0, seed=SEED))

@@ -9,8 +9,9 @@ from __future__ import annotations
 import pytest
 
 from dectrig_net.protocol import Coordinator, Grant, forwarders, passed_on
-from dectrig_net.roles import make_runner, prepare, role_names
 from dectrig_net.scenario import apply_overrides, load_scenario
+from dectrig_net.setup import make_runner, prepare
+from dectrig_net.topology import role_names
 
 
 def check_run(

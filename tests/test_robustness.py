@@ -797,8 +797,8 @@ def _run_cli(text: str | bytes) -> tuple[Any, list[Any]]:
 
 def _expected_error(text: str | bytes) -> Any:
     """The ScenarioError that validation (load, then design) gives, or None if valid."""
-    from dectrig_net.roles import prepare
     from dectrig_net.scenario import ScenarioError
+    from dectrig_net.setup import prepare
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "fuzz.toml"

@@ -25,7 +25,6 @@ from test_network import (
 
 from dectrig_net.design import compute_design
 from dectrig_net.engine import simulate
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import (
     ScenarioError,
     apply_overrides,
@@ -34,6 +33,7 @@ from dectrig_net.scenario import (
     loads_scenario,
     to_toml,
 )
+from dectrig_net.setup import prepare
 from dectrig_net.summary import format_human
 
 

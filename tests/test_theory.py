@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dectrig_net.engine import simulate
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import load_scenario
+from dectrig_net.setup import prepare
 
 BATCH = load_scenario("batch-reactor")
 

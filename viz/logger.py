@@ -23,8 +23,9 @@ from typing import TYPE_CHECKING, Any
 
 from dectrig_net.console import say
 from dectrig_net.faults import install_signal_handlers
-from dectrig_net.roles import Setup, role_names
+from dectrig_net.setup import Setup
 from dectrig_net.timings import mark
+from dectrig_net.topology import role_names
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
 
 if TYPE_CHECKING:

@@ -17,8 +17,10 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from dectrig_net.roles import C2P_LINK, Setup, c2s_link, role_names, s2c_link
+from dectrig_net import topology
 from dectrig_net.scenario import to_toml
+from dectrig_net.setup import Setup
+from dectrig_net.topology import role_names
 from viz import cdf, schema
 
 
@@ -40,11 +42,9 @@ class Pending:
 def link_names(setup: Setup) -> list[str]:
     """Every emulated link of the run (the summary lists them even when idle).
 
-    Named as ``roles.make_runner`` names them; building the runners themselves would
-    cost a second of start-up (the plant's propagator)."""
-    n = setup.n
-    return sorted([C2P_LINK, *(c2s_link(i) for i in range(1, n + 1)),
-                   *(s2c_link(i) for i in range(1, n + 1))])
+    From the topology, as ``setup.make_runner`` names them; building the runners
+    themselves would cost a second of start-up (the plant's propagator)."""
+    return topology.link_names(setup.n)
 
 
 def metadata(setup: Setup, run_id: str, clock: str | None = None) -> dict[str, Any]:

@@ -1,9 +1,9 @@
-"""Building the roles of a scenario, identically in every process.
+"""A scenario made ready to run (:class:`Setup`, :func:`prepare`) and its roles built.
 
 Every process (and the in-memory simulator) loads the same scenario and
 computes the same design, so each role starts from bit-identical parameters
-without any start-up exchange. Link names are fixed here and seed the links'
-random streams.
+without any start-up exchange. Which links a role sends over, and their names (which
+seed the links' random streams), come from :mod:`dectrig_net.topology`.
 """
 
 from __future__ import annotations
@@ -16,30 +16,19 @@ import numpy as np
 from controller.logic import ControllerLogic
 from dectrig_net.design import Design, check_update_scheme, compute_design
 from dectrig_net.links import Link
+from dectrig_net.linkspec import LinkSpec
 from dectrig_net.protocol import RoleRunner
-from dectrig_net.scenario import Scenario, build_system, to_toml
+from dectrig_net.scenario import NetworkSpec, Scenario, build_system, to_toml
 from dectrig_net.systems import ControlSystem
+from dectrig_net.topology import (
+    CONTROLLER,
+    PLANT,
+    is_sensor,
+    out_links,
+    sensor_index,
+)
 from plant.logic import PlantLogic
 from sensors.logic import SensorLogic
-
-
-def sensor_name(i: int) -> str:
-    return f"sensor/{i}"
-
-
-def role_names(n: int) -> list[str]:
-    return ["plant", "controller", *(sensor_name(i) for i in range(1, n + 1))]
-
-
-def s2c_link(i: int) -> str:
-    return f"sensor_to_controller/{i}"
-
-
-def c2s_link(i: int) -> str:
-    return f"controller_to_sensors/{i}"
-
-
-C2P_LINK = "controller_to_plant"
 
 
 @dataclass(frozen=True)
@@ -85,11 +74,28 @@ def prepare(scenario: Scenario, *, seed: int | None = None, duration: float | No
     return Setup(scenario, system, design, scenario.run.seed if seed is None else seed)
 
 
+def link_spec(network: NetworkSpec, link: str) -> LinkSpec:
+    """The scenario's model of the emulated link named ``link`` (``topology.link_name``):
+    its family is a ``[network.*]`` table, a sensor's own entry first."""
+    family, _, index = link.partition("/")
+    if family == "sensor_to_controller":
+        return network.sensor_link(int(index))
+    spec: LinkSpec = getattr(network, family)
+    return spec
+
+
+def _links(setup: Setup, name: str) -> dict[str, Link]:
+    net = setup.scenario.network
+    return {
+        dst: Link(link, link_spec(net, link), setup.seed)
+        for dst, link in out_links(name, setup.n).items()
+    }
+
+
 def make_runner(setup: Setup, name: str) -> RoleRunner:
     scn, sys_, d = setup.scenario, setup.system, setup.design
-    net = scn.network
     xs0 = np.array(scn.initial.xs0 if scn.initial.xs0 is not None else scn.initial.x0)
-    if name == "plant":
+    if name == PLANT:
         role = PlantLogic(
             sys_,
             x0=np.array(scn.initial.x0, dtype=float),
@@ -97,8 +103,8 @@ def make_runner(setup: Setup, name: str) -> RoleRunner:
             segment=scn.run.segment,
             full_state_sensing=scn.run.trigger == "centralized",
         )
-        return RoleRunner(role, {})
-    if name == "controller":
+        return RoleRunner(role, _links(setup, name))
+    if name == CONTROLLER:
         role = ControllerLogic(
             sys_,
             xs0=xs0,
@@ -109,12 +115,9 @@ def make_runner(setup: Setup, name: str) -> RoleRunner:
             dwell=scn.controller.dwell,
             rho=scn.controller.rho,
         )
-        links = {"plant": Link(C2P_LINK, net.controller_to_plant, setup.seed)}
-        for i in range(1, setup.n + 1):
-            links[sensor_name(i)] = Link(c2s_link(i), net.controller_to_sensors, setup.seed)
-        return RoleRunner(role, links)
-    if name.startswith("sensor/"):
-        i = int(name.split("/", 1)[1])
+        return RoleRunner(role, _links(setup, name))
+    if is_sensor(name):
+        i = sensor_index(name)
         if not 1 <= i <= setup.n:
             raise ValueError(f"sensor index {i} out of range 1..{setup.n}")
         role = SensorLogic(
@@ -128,6 +131,5 @@ def make_runner(setup: Setup, name: str) -> RoleRunner:
             accumulation_events=scn.run.accumulation_events,
             accumulation_window=scn.run.accumulation_window,
         )
-        link = Link(s2c_link(i), net.sensor_link(i), setup.seed)
-        return RoleRunner(role, {"controller": link})
+        return RoleRunner(role, _links(setup, name))
     raise ValueError(f"unknown role {name!r}")

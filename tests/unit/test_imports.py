@@ -1,0 +1,197 @@
+"""The project's import graph, read from the source with ``ast`` (nothing is imported).
+
+No module-level import circle, and no import of a project module inside a function
+except the few listed in ``LAZY`` with their reason: a circle held open by imports inside
+functions only hides the circle, and a newcomer cannot tell which order is safe.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("dectrig_net", "plant", "sensors", "controller", "viz")
+
+# (module, imported module): function-local imports of project modules that are there for
+# start-up time or an optional extra, never to dodge a circle (made module-level, they
+# would close none: test_lazy_imports_would_make_no_circle).
+LAZY: dict[tuple[str, str], str] = {
+    # ``import dectrig_net`` runs in every role process: the API pulls in the sweeps
+    # (pandas, Dask when installed), pycontrol the optional 'control' extra.
+    ("dectrig_net", "dectrig_net.api"): "role processes import the package; the API is heavy",
+    ("dectrig_net", "dectrig_net.pycontrol"): "needs the optional 'control' extra",
+    # rerun starts threads when imported, and the launcher forks only while it is
+    # single-threaded: the logger child imports it after the fork.
+    ("dectrig_net.launcher", "viz.logger"): "rerun, imported after the fork",
+    ("dectrig_net.launcher", "viz.sinks"): "rerun, imported after the fork",
+    ("viz.logger", "viz.blueprint"): "rerun, imported after the token is up (takes seconds)",
+    ("viz.logger", "viz.recorder"): "rerun, imported after the token is up (takes seconds)",
+    ("viz.logger", "viz.sinks"): "rerun, imported after the token is up (takes seconds)",
+    ("dectrig_net.sweep_cli", "viz.sweep_plot"): "matplotlib, the optional 'report' extra",
+    ("dectrig_net.experiments", "dectrig_net.launcher"): "zenoh, only for --testbed sweeps",
+}
+# The CLI imports, inside each command, only what that command needs: `dectrig --help`,
+# `dectrig show` and every bad-input error stay fast (no zenoh, rerun or scipy).
+LAZY_MODULES: dict[str, str] = {"dectrig_net.cli": "each command imports what it needs"}
+
+
+def _modules() -> dict[str, Path]:
+    found: dict[str, Path] = {}
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            found[".".join(parts)] = path
+    return found
+
+
+MODULES = _modules()
+
+
+def _is_package(module: str) -> bool:
+    return MODULES[module].name == "__init__.py"
+
+
+def _targets(importer: str, node: ast.Import | ast.ImportFrom) -> set[str]:
+    """The project modules an import statement executes: the module named, each package
+    on its path that is not already an ancestor of the importer (an ancestor is being
+    initialised anyway), and for ``from P import name`` the submodule P.name if any."""
+    if isinstance(node, ast.Import):
+        names = [alias.name for alias in node.names]
+    else:
+        base = node.module or ""
+        if node.level:
+            here = importer.split(".") if _is_package(importer) else importer.split(".")[:-1]
+            here = here[: len(here) - (node.level - 1)]
+            base = ".".join([*here, base] if base else here)
+        names = [base, *(f"{base}.{alias.name}" for alias in node.names)]
+    ancestors = {".".join(importer.split(".")[:k]) for k in range(1, importer.count(".") + 1)}
+    out: set[str] = set()
+    for name in names:
+        if name.split(".")[0] not in PACKAGES:
+            continue
+        parts = name.split(".")
+        for k in range(1, len(parts) + 1):
+            prefix = ".".join(parts[:k])
+            if prefix in MODULES and prefix not in ancestors and prefix != importer:
+                out.add(prefix)
+    return out
+
+
+def _imports(module: str) -> tuple[set[str], list[tuple[int, str]]]:
+    """(module-level project imports, [(line, target)] of function-local ones). Imports
+    under ``if TYPE_CHECKING:`` are for type checkers only and never executed."""
+    tree = ast.parse(MODULES[module].read_text(encoding="utf-8"))
+    top: set[str] = set()
+    local: list[tuple[int, str]] = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                for sub in child.orelse:
+                    visit(sub, in_function)
+                continue
+            if isinstance(child, ast.Import | ast.ImportFrom):
+                targets = _targets(module, child)
+                if in_function:  # the modules named, not the packages on their way
+                    named = {t for t in targets if not any(u.startswith(t + ".") for u in targets)}
+                    local.extend((child.lineno, t) for t in sorted(named))
+                else:
+                    top.update(targets)
+            inner = in_function or isinstance(
+                child, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda
+            )
+            visit(child, inner)
+
+    visit(tree, False)
+    return top, local
+
+
+GRAPH = {m: _imports(m)[0] for m in MODULES}
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` as a path ``[a, b, ..., a]``, or None."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def dfs(v: str) -> list[str] | None:
+        state[v] = 1
+        path.append(v)
+        for w in sorted(graph.get(v, ())):
+            if state.get(w) == 1:
+                return [*path[path.index(w):], w]
+            if w not in state and (found := dfs(w)):
+                return found
+        state[v] = 2
+        path.pop()
+        return None
+
+    for v in sorted(graph):
+        if v not in state and (found := dfs(v)):
+            return found
+    return None
+
+
+def test_the_graph_sees_the_project() -> None:
+    # guards the parser: a graph of nothing has no cycle either
+    assert len(MODULES) > 40
+    assert "dectrig_net.design" in GRAPH["dectrig_net.setup"]
+    assert "dectrig_net.systems" in GRAPH["dectrig_net.design"]
+    assert "dectrig_net.scenario" in GRAPH["dectrig_net.setup"]
+    assert "dectrig_net.linkspec" in GRAPH["dectrig_net.links"]
+
+
+def test_cycle_finder_finds_a_cycle() -> None:
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_no_import_circle() -> None:
+    cycle = _cycle(GRAPH)
+    assert cycle is None, "import circle: " + " -> ".join(cycle or [])
+
+
+def test_no_function_local_project_import_but_the_listed() -> None:
+    unlisted = []
+    for module in MODULES:
+        if module in LAZY_MODULES:
+            continue
+        for line, target in _imports(module)[1]:
+            if (module, target) not in LAZY:
+                unlisted.append(f"{MODULES[module].relative_to(ROOT)}:{line} imports {target}")
+    assert not unlisted, "function-local imports of project modules:\n" + "\n".join(unlisted)
+
+
+def test_lazy_imports_would_make_no_circle() -> None:
+    # Every listed lazy import (and the CLI's) is for speed or an extra, not to hide a
+    # circle: made module-level, the graph still has none.
+    # Not the package's own lazy attributes (PEP 562 ``__getattr__``): every module outside
+    # ``dectrig_net`` runs the package's ``__init__`` first, so it cannot import, at module
+    # level, a submodule that imports them back; it stays light for the role processes.
+    graph = {m: set(deps) for m, deps in GRAPH.items()}
+    for module in MODULES:
+        if module == "dectrig_net":
+            continue
+        for _, target in _imports(module)[1]:
+            graph[module].add(target)
+    cycle = _cycle(graph)
+    assert cycle is None, "a lazy import hides a circle: " + " -> ".join(cycle or [])
+
+
+def test_the_pure_roles_import_no_scenario_machinery() -> None:
+    # The roles need LinkSpec, Jitter and Loss (through links.py), not TOML loading.
+    def closure(start: str) -> set[str]:
+        seen, todo = set(), [start]
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo += GRAPH[m]
+        return seen
+
+    for role in ("sensors.logic", "controller.logic", "plant.logic", "dectrig_net.protocol"):
+        reached = closure(role)
+        assert not {m for m in reached if m.startswith("dectrig_net.scenario")}, role
