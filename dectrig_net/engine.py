@@ -13,7 +13,7 @@ from typing import Any
 
 from dectrig_net.protocol import Coordinator, Out, RoleRunner
 from dectrig_net.setup import Setup, make_runner
-from dectrig_net.summary import build_summary, malformed_count, sensor_entry
+from dectrig_net.summary import build_summary, malformed_count, merge_transport, sensor_entry
 from dectrig_net.topology import role_names, sensor_name
 
 Observer = Callable[[str, list[Out]], None]
@@ -27,7 +27,7 @@ def runner_report(runner: RoleRunner) -> dict[str, Any]:
     return rep
 
 
-def summarize(
+def summary_from_reports(
     setup: Setup,
     reports: dict[str, dict[str, Any]],
     *,
@@ -37,8 +37,10 @@ def summarize(
     coordination: dict[str, Any] | None = None,
     wall_time: float | None = None,
     lost: dict[int, float] | None = None,
-    extra_links: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
+    """The summary of a run from its roles' reports (``simulate`` and the supervisor of
+    ``run``); :func:`viz.inspect.summary_from_recording` makes it from a recording. Both
+    end in :func:`dectrig_net.summary.build_summary`, the schema's one constructor."""
     sensors = []
     links: dict[str, dict[str, Any]] = {}
     malformed: dict[str, int] = {}
@@ -48,7 +50,7 @@ def summarize(
     for i in range(1, setup.n + 1):
         rep = reports.get(
             sensor_name(i),
-            {"times": [], "w": float(setup.design.w[i - 1]), "T": float(setup.sensor_T()[i - 1])},
+            {"times": []},
         )
         extra: dict[str, Any] = {}
         if lost and i in lost:
@@ -63,8 +65,7 @@ def summarize(
                 **extra,
             )
         )
-    for name, extra_stats in (extra_links or {}).items():
-        links.setdefault(name, {}).update(extra_stats)
+    merge_transport(links, reports)
     return build_summary(
         scenario=setup.scenario.name,
         duration=setup.duration,
@@ -89,7 +90,7 @@ def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
     runners = {name: make_runner(setup, name) for name in names}
     if observer is None:
         # Telemetry only feeds an observer; the summary does not use it.
-        runners["plant"].role.rate = 0.0  # type: ignore[attr-defined]
+        runners["plant"].role.telemetry_off()  # type: ignore[attr-defined]
     coord = Coordinator(names, setup.duration)
     while (grant := coord.plan()) is not None:
         results = [runners[name].step(grant.t, grant.step) for name in grant.active]
@@ -105,7 +106,7 @@ def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
         if observer is not None and obs:
             observer(name, obs)
     reports = {name: runner_report(r) for name, r in runners.items()}
-    return summarize(
+    return summary_from_reports(
         setup,
         reports,
         clock="virtual",

@@ -26,34 +26,28 @@ from dectrig_net.lyapunov import (
     validated_sigma,
     validated_theta,
 )
+from dectrig_net.scenario import load_scenario
 from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, QuadraticLyapunov, Vector
-
-# Section V-A, as printed (A, B) and with the sign correction of docs/paper.md, point 1 (K).
-BATCH_REACTOR_A: tuple[tuple[float, ...], ...] = (
-    (1.38, -0.20, 6.71, -5.67),
-    (-0.58, -4.29, 0.0, 0.67),
-    (1.06, 4.27, -6.65, 5.89),
-    (0.04, 4.27, 1.34, -2.10),
-)
-BATCH_REACTOR_B: tuple[tuple[float, ...], ...] = (
-    (0.0, 0.0),
-    (5.67, 0.0),
-    (1.13, -3.14),
-    (1.13, 0.0),
-)
-BATCH_REACTOR_K: tuple[tuple[float, ...], ...] = (
-    (0.1006, -0.2469, -0.0952, -0.2447),
-    (1.4099, -0.1966, 0.0139, 0.0823),
-)
 
 
 def batch_reactor(
     Q: ArrayLike | None = None,
-    theta: ArrayLike = (0.6, 0.17, 0.08, 0.15),
-    sigma: float = 0.95,
+    theta: ArrayLike | None = None,
+    sigma: float | None = None,
 ) -> LinearSystem:
-    """Linearised batch reactor of Section V-A (gain without the misprinted minus sign)."""
-    return LinearSystem(BATCH_REACTOR_A, BATCH_REACTOR_B, BATCH_REACTOR_K, Q, theta, sigma)
+    """Linearised batch reactor of Section V-A (gain without the misprinted minus sign).
+
+    The matrices, and the defaults of Q, theta and sigma, have one home: the built-in
+    scenario ``dectrig_net/builtins/batch-reactor.toml``, which says where they come from."""
+    scn = load_scenario("batch-reactor")
+    return LinearSystem(
+        scn.system.A,
+        scn.system.B,
+        scn.system.K,
+        scn.design.Q if Q is None else Q,
+        scn.design.theta if theta is None else theta,
+        scn.design.sigma if sigma is None else sigma,
+    )
 
 
 ERROR_BOUNDS: tuple[str, ...] = ("mu", "gamma-inverse")

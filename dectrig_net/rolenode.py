@@ -155,7 +155,7 @@ class RoleNode:
                 self.obs = [] if with_logger else None
                 if not with_logger and self.name == "plant":
                     # Telemetry only feeds the logger: the plant need not compute it.
-                    self.runner.role.rate = 0.0  # type: ignore[attr-defined]
+                    self.runner.role.telemetry_off()  # type: ignore[attr-defined]
                 if self._ready(with_logger):
                     self.bus.publish(
                         "ctl/ready", {"role": self.name, "scenario": self.setup.fingerprint}

@@ -24,6 +24,14 @@ def malformed_count(report: dict[str, Any]) -> int:
     return int(report.get("rejected", 0)) + int(report.get("malformed", 0))
 
 
+def merge_transport(links: dict[str, dict[str, Any]], reports: dict[str, dict[str, Any]]) -> None:
+    """Add each role report's measured middleware latency (``transport``: ``{link: (mean,
+    max)}``, real-time runs) to the summary's ``links`` as ``transport_mean``/``_max``."""
+    for rep in reports.values():
+        for name, (mean, mx) in rep.get("transport", {}).items():
+            links.setdefault(name, {}).update({"transport_mean": mean, "transport_max": mx})
+
+
 def interval_stats(times: list[float], duration: float) -> tuple[float | None, float | None]:
     """Min and mean of the differences of consecutive transmission instants in [0, duration]."""
     ts = np.array([t for t in times if 0.0 <= t <= duration])

@@ -17,7 +17,7 @@ from typing import Any
 
 from dectrig_net.admission import SUPERVISOR
 from dectrig_net.console import say
-from dectrig_net.engine import summarize
+from dectrig_net.engine import summary_from_reports
 from dectrig_net.faults import (
     DEFAULT_LEASE,
     LOGGER_WAIT,
@@ -387,12 +387,8 @@ class Supervisor:
             "ctl/finish", {"t_end": t_end, "stopped": stopped, "lost": sorted(self.lost)}
         )
         reports = self._collect_reports(t_end)
-        transport: dict[str, dict[str, Any]] = {}
-        for rep in reports.values():
-            for link, (mean, mx) in rep.get("transport", {}).items():
-                transport[link] = {"transport_mean": mean, "transport_max": mx}
         lost_sensors = {r: t for r, t in self.lost.items() if r.startswith("sensor/")}
-        summary = summarize(
+        summary = summary_from_reports(
             self.setup,
             reports,
             clock=self.clock,
@@ -401,7 +397,6 @@ class Supervisor:
             coordination=coordination,
             wall_time=time.perf_counter() - wall0,
             lost={int(r.split("/")[1]): t for r, t in lost_sensors.items()} or None,
-            extra_links=transport,
         )
         # Only when something happened, so that an undisturbed run's summary stays
         # identical to ``dectrig simulate``'s.

@@ -166,6 +166,11 @@ class PlantLogic:
         self.t = t
         return rows
 
+    def telemetry_off(self) -> None:
+        """Compute no telemetry rows: in a run that nobody observes (``simulate`` without
+        an observer, ``run`` without a logger) they would only cost time."""
+        self.rate = 0.0
+
     def _telemetry(self, t: float, include_end: bool) -> list[Out]:
         assert self.seg is not None
         if self.rate <= 0.0:  # telemetry off: nobody observes it (``simulate`` alone)

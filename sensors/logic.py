@@ -54,8 +54,6 @@ class SensorLogic:
         self.seg: Segment | None = None
         self.candidate = math.inf
         self.times: list[float] = []
-        self.values: list[float] = []
-        self.params_received = 0
         self._k_next = 0  # periodic: index of the next tick
         self._halt: str | None = None
 
@@ -80,7 +78,6 @@ class SensorLogic:
             elif env.kind == "params":
                 self.w = float(env.body["w"][self.index - 1])
                 self.T = float(env.body["T"][self.index - 1])
-                self.params_received += 1
                 changed = True
         # Granted at its own candidate with nothing new: searching again from t would
         # return t itself (the condition holds there), so the search is skipped.
@@ -96,13 +93,8 @@ class SensorLogic:
         return []
 
     def report(self) -> dict[str, Any]:
-        return {
-            "index": self.index,
-            "times": list(self.times),
-            "w": self.w,
-            "T": self.T,
-            "params_received": self.params_received,
-        }
+        # The summary takes w_i and T_i from the design (the same in every process).
+        return {"times": list(self.times)}
 
     # -- trigger -------------------------------------------------------------
     def _x(self, ts: Vector) -> Vector:
@@ -115,7 +107,6 @@ class SensorLogic:
         value = self.seg.value(self.seg.comps.index(self.index - 1), t)
         self.held, self.t_last = value, t
         self.times.append(t)
-        self.values.append(value)
         if self.trigger == "periodic":
             self._k_next += 1
         n = self.acc_events

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from viz import schema
-from viz.inspect import RecordingError, blueprint_views, load_recording, summary_of
+from viz.inspect import RecordingError, blueprint_views, load_recording, summary_from_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv").exists() else sys.executable
@@ -149,7 +149,7 @@ def test_stopped_launcher_leaves_a_valid_recording(tmp_path: Path, sig: int) -> 
     assert verify.returncode == 0, verify.stdout + verify.stderr
     rec = load_recording(rrd)
     assert rec.footer
-    s = summary_of(rec)
+    s = summary_from_recording(rec)
     assert s["recording"]["complete"] is False
     assert sum(e["transmissions"] for e in s["sensors"]) > 10
     assert 0 < s["V_end"] < s["V0"]

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from dectrig_net.summary import build_summary, malformed_count, sensor_entry
+from dectrig_net.summary import build_summary, malformed_count, merge_transport, sensor_entry
 from viz import schema
 
 RRD_MAGIC = b"RRF2"
@@ -173,7 +173,7 @@ def _exact_times(rec: Recording, entity: str) -> list[float]:
     return sorted(float(v) for v in c.values(schema.EXACT_T) if v is not None)
 
 
-def summary_of(rec: Recording) -> dict[str, Any]:
+def summary_from_recording(rec: Recording) -> dict[str, Any]:
     """The run summary recomputed from a loaded recording (schema of ``run --json``)."""
     meta = rec.meta()
     result = rec.result() or {}
@@ -207,9 +207,7 @@ def summary_of(rec: Recording) -> dict[str, Any]:
             "mean_latency": _sum(lat) / len(lat) if lat else 0.0,
             "max_latency": max([0.0, *lat]),
         }
-    for rep in reports.values():
-        for name, (mean, mx) in rep.get("transport", {}).items():
-            links.setdefault(name, {}).update({"transport_mean": mean, "transport_max": mx})
+    merge_transport(links, reports)
     malformed = None
     if reports:
         malformed = {
@@ -287,4 +285,4 @@ def inspect_recording(path: Path | str) -> dict[str, Any]:
         rec = load_recording(path)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
-    return summary_of(rec)
+    return summary_from_recording(rec)

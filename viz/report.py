@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from viz import cdf, schema
-from viz.inspect import Recording, RecordingError, load_recording, summary_of
+from viz.inspect import Recording, RecordingError, load_recording, summary_from_recording
 
 DPI = 120
 
@@ -45,7 +45,7 @@ def write_report(recording: Path | str, out: Path | str) -> list[Path]:
             "(or .venv/bin/pip install matplotlib)"
         ) from None
     rec = load_recording(recording)
-    summary = summary_of(rec)
+    summary = summary_from_recording(rec)
     meta = rec.meta()
     n = int(meta["n"])
     out = Path(out)
