@@ -16,6 +16,9 @@ class ScenarioError(ValueError):
         # exception text or user strings).
         self.key = one_line(key)
         self.message = one_line(message)
+        # What the raiser wrote, before folding: tests check that messages are built on
+        # one line (user text escaped), the folding being only a safety net.
+        self.raw = (str(key), str(message))
         super().__init__(f"{self.key}: {self.message}" if self.key else self.message)
 
 

@@ -104,3 +104,27 @@ def ge_stationary_loss(loss: Loss) -> float:
         return loss.p
     pi_bad = loss.p_gb / (loss.p_gb + loss.p_bg) if (loss.p_gb + loss.p_bg) > 0 else 0.0
     return pi_bad * loss.loss_bad + (1 - pi_bad) * loss.loss_good
+
+
+def drop_fraction_std(loss: Loss, n: int) -> float:
+    """Standard deviation of the fraction of n messages lost, for a chain in its
+    stationary state (for checks: a Gilbert-Elliott link starts good, which biases the
+    fraction by O(1 / (n (p_gb + p_bg))), negligible beside this for long runs).
+
+    Bernoulli: the binomial ``sqrt(p (1 - p) / n)``. Gilbert-Elliott: the indicators
+    L_k of a loss are correlated through the hidden state S_k. Given the states they are
+    independent, so for k >= 1 ``Cov(L_0, L_k) = (loss_bad - loss_good)^2 Cov(1[S_0 = b],
+    1[S_k = b]) = c lambda^k`` with ``c = pi_b pi_g (loss_bad - loss_good)^2`` and
+    ``lambda = 1 - p_gb - p_bg`` the chain's second eigenvalue. Then exactly
+    ``Var(mean) = [n r (1 - r) + 2 c sum_{k=1}^{n-1} (n - k) lambda^k] / n^2`` with
+    ``sum_{k=1}^{n-1} (n - k) lambda^k = lambda (n (1 - lambda) - (1 - lambda^n)) /
+    (1 - lambda)^2``, r the stationary loss rate."""
+    r = ge_stationary_loss(loss)
+    var = n * r * (1.0 - r)
+    if loss.model != "bernoulli":
+        pi_b = loss.p_gb / (loss.p_gb + loss.p_bg)
+        lam = 1.0 - loss.p_gb - loss.p_bg  # < 1: p_bg > 0 is required
+        c = pi_b * (1.0 - pi_b) * (loss.loss_bad - loss.loss_good) ** 2
+        lagged = lam * (n * (1.0 - lam) - (1.0 - lam**n)) / (1.0 - lam) ** 2
+        var += 2.0 * c * lagged
+    return math.sqrt(var) / n

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import signal
 import subprocess
 import sys
 from typing import Any
@@ -24,16 +25,31 @@ settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
+def dectrig_argv(*args: str) -> list[str]:
+    """The command line of ``dectrig ARGS`` with this interpreter."""
+    return [sys.executable, "-m", "dectrig_net", *args]
+
+
 def dectrig(
     *args: str, timeout: float = 120.0, check: bool = False
 ) -> subprocess.CompletedProcess[str]:
-    """Run ``dectrig ARGS`` as its own process (the way users do)."""
-    proc = subprocess.run(
-        [sys.executable, "-m", "dectrig_net", *args],
-        capture_output=True,
+    """Run ``dectrig ARGS`` as its own process (the way users do), in its own process
+    group: on a timeout the whole group (router, roles, logger) is killed, then the test
+    fails with the stderr so far."""
+    proc = subprocess.Popen(
+        dectrig_argv(*args),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
-        timeout=timeout,
+        start_new_session=True,
     )
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        raise AssertionError(f"dectrig {' '.join(args)} timed out; stderr:\n{err}") from None
+    proc = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     if check and proc.returncode != 0:
         raise AssertionError(f"dectrig {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr}")
     return proc

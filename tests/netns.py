@@ -50,6 +50,7 @@ from types import FrameType
 from typing import Any
 
 import pytest
+from conftest import dectrig_argv
 
 PREFIX = "dtn"
 NAME_RE = re.compile(rf"^{PREFIX}-(\d+)-\d+-[a-z0-9]+$")
@@ -487,10 +488,6 @@ class Topology:
 # -- the testbed across hosts ------------------------------------------------
 
 
-def dectrig(*args: str) -> list[str]:
-    return [sys.executable, "-m", "dectrig_net", *args]
-
-
 def sensor_count(scenario: str) -> int:
     from dectrig_net.scenario import load_scenario
     from dectrig_net.setup import prepare
@@ -524,7 +521,7 @@ def run_across_hosts(
         router = topo.start(
             "router",
             "router",
-            dectrig("router", "--listen", topo.endpoint, "--parent-pid", str(os.getpid())),
+            dectrig_argv("router", "--listen", topo.endpoint, "--parent-pid", str(os.getpid())),
         )
         started.append(router)
         line = router.first_line(timeout=30.0)
@@ -536,9 +533,9 @@ def run_across_hosts(
             for i in range(1, sensor_count(scenario) + 1)
         ]
         for host, name, cmd in roles:
-            started.append(topo.start(host, name, dectrig(cmd[0], *common, *cmd[1:])))
+            started.append(topo.start(host, name, dectrig_argv(cmd[0], *common, *cmd[1:])))
         sup_args = ["--clock", clock, "--speed", repr(speed), "--json"]
-        sup = topo.start("router", "supervisor", dectrig("supervise", *common, *sup_args))
+        sup = topo.start("router", "supervisor", dectrig_argv("supervise", *common, *sup_args))
         started.append(sup)
         try:
             rc = sup.popen.wait(timeout=timeout)

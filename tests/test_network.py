@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
-import math
 import os
 import signal
 import socket
@@ -31,8 +30,7 @@ import numpy as np
 import pytest
 from conftest import assert_same_run, simulated
 
-from dectrig_net.links import Link, ge_stationary_loss
-from dectrig_net.scenario import Jitter, LinkSpec, Loss
+from dectrig_net.scenario import Loss
 
 # Instants: the spec's tolerance for run vs simulate.
 INSTANT_TOL = 1e-9
@@ -281,74 +279,9 @@ def test_impaired_runs_are_identical_and_equal_simulate() -> None:
         assert 0.002 <= links[name]["mean_latency"] <= links[name]["max_latency"] <= 0.0025 + 1e-6
 
 
-# Drop rates over a long stream. The long run is the link model itself
-# (dectrig_net.links.Link.transmit, the only code that decides a loss in both
-# simulate and run; the test above shows the networked run takes exactly its
-# decisions), driven for 200 000 messages with the same spec and seed-derived
-# stream as the run's sensor links. A 10 s networked run sends only ~350 messages
-# per sensor, too few for a 3-sigma check of a Gilbert-Elliott chain to mean much.
-LONG_RUN = 200_000
-
-
-def _drop_fraction(spec: LinkSpec, name: str) -> float:
-    link = Link(name, spec, SEED)
-    t = 0.0
-    for _ in range(LONG_RUN):
-        link.transmit(t)
-        t += 0.01
-    assert link.stats.sent == LONG_RUN
-    return link.stats.dropped / LONG_RUN
-
-
-def ge_sample_mean_sigma(loss: Loss, n: int) -> float:
-    """Standard deviation of the drop fraction of n messages of a stationary GE chain.
-
-    The loss indicators are correlated through the hidden state, so the binomial
-    sqrt(r (1 - r) / n) is too small. With lambda = 1 - p_gb - p_bg (the chain's
-    second eigenvalue) Cov(L_0, L_k) = pi_g pi_b (loss_bad - loss_good)^2 lambda^k
-    for k >= 1, and the variance of the mean is, to O(1/n^2),
-    [r (1 - r) + 2 pi_g pi_b (loss_bad - loss_good)^2 lambda / (1 - lambda)] / n.
-    """
-    r = ge_stationary_loss(loss)
-    pi_b = loss.p_gb / (loss.p_gb + loss.p_bg)
-    lam = 1.0 - loss.p_gb - loss.p_bg
-    burst = 2.0 * pi_b * (1.0 - pi_b) * (loss.loss_bad - loss.loss_good) ** 2 * lam / (1.0 - lam)
-    return math.sqrt((r * (1.0 - r) + burst) / n)
-
-
-@pytest.mark.timeout(120)
-def test_drop_rates_match_the_models_within_3_sigma() -> None:
-    jitter = Jitter(dist="uniform", low=0.0, high=0.0005)
-    bern = LinkSpec(latency=0.002, jitter=jitter, loss=Loss(model="bernoulli", p=BERNOULLI_P))
-    frac = _drop_fraction(bern, "sensor_to_controller/1")
-    sigma = math.sqrt(BERNOULLI_P * (1 - BERNOULLI_P) / LONG_RUN)
-    assert abs(frac - BERNOULLI_P) <= 3 * sigma, (frac, BERNOULLI_P, sigma)
-
-    ge = LinkSpec(latency=0.002, jitter=jitter, loss=GE)
-    frac = _drop_fraction(ge, "sensor_to_controller/2")
-    rate = ge_stationary_loss(GE)
-    sigma = ge_sample_mean_sigma(GE, LONG_RUN)
-    # The burst term matters: it more than doubles sigma for these parameters.
-    assert sigma > 1.5 * math.sqrt(rate * (1 - rate) / LONG_RUN)
-    assert abs(frac - rate) <= 3 * sigma, (frac, rate, sigma)
-
-
-@pytest.mark.timeout(60)
-def test_ge_sigma_formula_matches_the_spread_of_many_runs() -> None:
-    """The variance formula used above, checked against the spread of 400 short chains."""
-    n, reps = 2_000, 400
-    fracs = []
-    for k in range(reps):
-        link = Link(f"check/{k}", LinkSpec(loss=GE), SEED)
-        for _ in range(200):  # burn-in: the chain starts in the good state
-            link.transmit(0.0)
-        link.stats.dropped = link.stats.sent = 0
-        for _ in range(n):
-            link.transmit(0.0)
-        fracs.append(link.stats.dropped / n)
-    spread = float(np.std(fracs, ddof=1))
-    # The sample std of 400 values is within ~10 % of the truth (95 %); allow 20 %.
-    assert spread == pytest.approx(ge_sample_mean_sigma(GE, n), rel=0.2)
+# Drop rates over a long stream are checked on the link model itself (the only code that
+# decides a loss, in simulate and run alike; the test above shows the networked run takes
+# exactly its decisions): tests/unit/test_links.py.
 
 
 # --------------------------------------------------------------------------------------

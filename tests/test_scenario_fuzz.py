@@ -19,7 +19,9 @@ from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from typer.testing import CliRunner
 
+from dectrig_net.cli import app
 from dectrig_net.scenario import (
     Scenario,
     ScenarioError,
@@ -192,14 +194,19 @@ def mutated_documents(draw: st.DrawFn) -> str:
     return _dumps(doc)
 
 
+def _assert_one_line(exc: ScenarioError) -> None:
+    """The message was built on one line: ScenarioError folds line breaks itself, so
+    ``str(exc)`` is one line whatever the raiser wrote; what it wrote is ``exc.raw``."""
+    assert str(exc), "empty error message"
+    assert all(len(part.splitlines()) <= 1 for part in exc.raw), exc.raw
+
+
 def _check(text: str) -> Scenario | None:
     """Load ``text``; the only acceptable failure is a one-line ScenarioError."""
     try:
         scenario = loads_scenario(text, source="fuzz.toml")
     except ScenarioError as exc:
-        message = str(exc)
-        assert message, "empty error message"
-        assert len(message.splitlines()) == 1, message
+        _assert_one_line(exc)
         return None
     # whatever loads must also round-trip
     assert loads_scenario(to_toml(scenario)) == scenario
@@ -230,7 +237,7 @@ def test_random_bytes_as_a_file(data: bytes) -> None:
         try:
             load_scenario(str(path))
         except ScenarioError as exc:
-            assert len(str(exc).splitlines()) == 1, str(exc)
+            _assert_one_line(exc)
 
 
 @FUZZ
@@ -249,4 +256,42 @@ def test_byte_level_corruption(text: str, where: int, junk: bytes) -> None:
         try:
             load_scenario(str(path))
         except ScenarioError as exc:
-            assert len(str(exc).splitlines()) == 1, str(exc)
+            _assert_one_line(exc)
+
+
+def test_the_one_line_check_can_fail() -> None:
+    # A raiser that puts a line break into its message is caught, although str() folds it.
+    exc = ScenarioError("design.Q", "first line\nsecond line")
+    assert len(str(exc).splitlines()) == 1
+    try:
+        _assert_one_line(exc)
+    except AssertionError:
+        return
+    raise AssertionError("a message with a line break passed the check")
+
+
+@settings(FUZZ, max_examples=40)
+@given(
+    st.sampled_from(BASES).map(_dumps),
+    st.integers(0, 10_000),
+    st.binary(min_size=1, max_size=8),
+)
+def test_cli_output_of_a_corrupted_file_is_one_error_line(
+    text: str, where: int, junk: bytes
+) -> None:
+    """What the user sees: ``dectrig show FILE`` prints the scenario, or exactly one
+    ``error:`` line on stderr and nothing on stdout, exit 2 (in-process, as typer runs it)."""
+    data = text.encode()
+    where %= len(data)
+    corrupted = data[:where] + junk + data[where + len(junk) :]
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "corrupt.toml"
+        path.write_bytes(corrupted)
+        result = CliRunner().invoke(app, ["show", str(path)])
+    if result.exit_code == 0:
+        assert loads_scenario(result.stdout) is not None
+        return
+    assert result.exit_code == 2, (result.exit_code, result.output)
+    assert result.stdout == ""
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr

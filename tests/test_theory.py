@@ -80,9 +80,17 @@ def test_dV_telemetry_is_the_derivative_of_V() -> None:
                 V.extend(o.body["V"])
                 dV.extend(o.body["dV"])
 
-    simulate(prepare(BATCH, duration=0.5), observer=observe)
+    s = simulate(prepare(BATCH, duration=0.5), observer=observe)
     t_, V_, dV_ = np.array(t), np.array(V), np.array(dV)
     fd = (V_[2:] - V_[:-2]) / (t_[2:] - t_[:-2])
-    # dV jumps at input changes, so compare where the central difference is smooth.
-    ok = np.abs(fd - dV_[1:-1]) <= 0.05 * np.abs(dV_[1:-1]) + 1e-3
-    assert ok.mean() > 0.9
+    err = np.abs(fd - dV_[1:-1]) / np.abs(dV_[1:-1])
+    # dV jumps where the input changes, at every transmission (ideal links): a central
+    # difference whose window [t - h, t + h] holds one mixes two derivatives. Everywhere
+    # else V is smooth and the difference errs by h^2 |d3V/dt3| / 6, about 1e-4 of dV
+    # here (h = 1 ms, |d3V/dt3| ~ 1000 |dV/dt| for eigenvalues of A + BK near -4 to -10).
+    tx = np.sort(np.concatenate([e["times"] for e in s["sensors"]]))
+    jump = np.searchsorted(tx, t_[:-2], side="left") < np.searchsorted(tx, t_[2:], "right")
+    assert 0 < jump.sum() < jump.size  # both kinds of rows are there
+    assert np.all(err[~jump] <= 1e-3), err[~jump].max()
+    # Across a jump it mixes the two one-sided slopes: within 5 % (3.9 % at most here).
+    assert np.all(err[jump] <= 0.05), err[jump].max()

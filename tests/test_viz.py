@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import dectrig
 
 from viz import schema
 from viz.inspect import RecordingError, blueprint_views, load_recording, summary_from_recording
@@ -34,28 +35,10 @@ LVP_ICDS = [
 NOT_COMPARED = {"coordination", "wall_time", "recording"}
 
 
-def dectrig(*args: str, timeout: float = 150.0) -> subprocess.CompletedProcess[str]:
-    """``python -m dectrig_net ARGS`` in its own process group; killed whole on timeout."""
-    proc = subprocess.Popen(
-        [PY, "-m", "dectrig_net", *args],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        raise AssertionError(f"dectrig {' '.join(args)} timed out; stderr:\n{err}") from None
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
-
-
 def run_json(tmp: Path, scenario: str, duration: str) -> tuple[dict[str, Any], Path]:
     rrd = tmp / f"{scenario}.rrd"
-    cp = dectrig("run", scenario, "--duration", duration, "--json", "--record", str(rrd))
+    cp = dectrig("run", scenario, "--duration", duration, "--json", "--record", str(rrd),
+                 timeout=150)
     assert cp.returncode == 0, cp.stderr
     return json.loads(cp.stdout), rrd
 

@@ -8,6 +8,7 @@ functions only hides the circle, and a newcomer cannot tell which order is safe.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -80,6 +81,7 @@ def _targets(importer: str, node: ast.Import | ast.ImportFrom) -> set[str]:
     return out
 
 
+@functools.cache
 def _imports(module: str) -> tuple[set[str], list[tuple[int, str]]]:
     """(module-level project imports, [(line, target)] of function-local ones). Imports
     under ``if TYPE_CHECKING:`` are for type checkers only and never executed."""

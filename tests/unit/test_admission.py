@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -9,6 +10,14 @@ import numpy as np
 from dectrig_net.admission import Admission
 from dectrig_net.protocol import Envelope, Grant
 from dectrig_net.segments import NODES, Segment
+from dectrig_net.topology import (
+    ROUTES,
+    TABLE,
+    is_sensor,
+    role_class,
+    role_names,
+    sensor_index,
+)
 from dectrig_net.wire import envelope_to_wire, grant_to_wire
 
 
@@ -101,3 +110,42 @@ def test_control_and_start() -> None:
     assert a.start({"clock": "realtime", "wall0": math.nan, "speed": 1.0}) is None
     assert a.start({"clock": "realtime", "wall0": 1.0, "speed": 0.5}) is not None
     assert a.refused == 4
+
+
+BODIES = {
+    "tx": lambda src: {"index": sensor_index(src) if is_sensor(src) else 1, "value": 1.0,
+                       "t": 0.5},
+    "u": lambda src: {"u": [0.5, -0.25], "t_tx": 0.5},
+    "params": lambda src: {"w": [0.1, 0.2], "T": [0.01, 0.02], "V_s": 0.5},
+    "segment": lambda src: {"segment": Segment.from_values(0.5, 0.05, (0,), np.ones((1, NODES)))},
+}
+
+
+def test_exactly_the_routes_of_the_topology_are_admitted() -> None:
+    roles = role_names(2)
+    admitted = set()
+    for kind, body in BODIES.items():
+        for src in roles:
+            for dst in roles:
+                if src == dst:
+                    continue
+                a = Admission(dst)
+                env = Envelope(kind, src, dst, 0, 0.5, 0.5, body(src))
+                if a.envelope(src, envelope_to_wire(env, step=1)) is not None:
+                    admitted.add((kind, src, dst))
+                else:
+                    assert a.refused == 1
+    expected = {
+        (kind, src, dst)
+        for kind, src, dst in itertools.product(BODIES, roles, roles)
+        if src != dst and (role_class(src), role_class(dst), kind) in ROUTES
+    }
+    assert admitted == expected
+    # and the table itself is the paper's loop: 2 sensors -> 2 + 1 + 2 + 2 routes
+    assert len(expected) == 7
+    assert {(r.kind, r.src, r.dst) for r in TABLE} == {
+        ("tx", "sensor", "controller"),
+        ("u", "controller", "plant"),
+        ("params", "controller", "sensor"),
+        ("segment", "plant", "sensor"),
+    }
