@@ -152,7 +152,7 @@ def show(scenario: ScenarioArg, set_: SetOpt = None) -> None:
 @app.command()
 def design(scenario: ScenarioArg, as_json: JsonOpt = False, set_: SetOpt = None) -> None:
     """The design numbers: P, eigenvalues of the closed loop, w_i, T_i, tau's coefficients."""
-    import numpy as np
+    import numpy as np  # imported per command: the CLI starts without it
 
     setup = _setup(scenario, overrides=set_)
     d = setup.design.to_dict()

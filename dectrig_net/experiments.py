@@ -671,7 +671,7 @@ def check_cluster_address(address: str) -> str:
 def _execute_dask(
     job: Job, tasks: Sequence[Task], on_row: Callable[[dict[str, Any]], None], address: str
 ) -> None:
-    from distributed import Client, as_completed
+    from distributed import Client, as_completed  # the optional 'sweep' extra
 
     try:
         client = Client(address, timeout="10s")
@@ -719,7 +719,7 @@ def aggregate(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> list[dict[
     """Per grid point: the swept values, n, and for each metric mean, std (n - 1) and the
     half width of the 95 % confidence interval of the mean (Student t); missing values
     (None, e.g. t_below of a run that never got there) are left out and counted."""
-    from scipy.stats import t as student_t
+    from scipy.stats import t as student_t  # only for aggregates: scipy.stats is slow to import
 
     metrics = metric_columns(rows, keys)
     groups: dict[int, list[dict[str, Any]]] = {}
@@ -820,7 +820,7 @@ def write_table(path: Path, rows: Sequence[dict[str, Any]], meta: dict[str, Any]
     columns = _columns(rows)
     tmp = path.with_name(f".{path.name}.tmp")
     if path.suffix.lower() == ".parquet":
-        import pyarrow as pa
+        import pyarrow as pa  # the optional 'sweep' extra
         import pyarrow.parquet as pq
 
         data = {c: [r.get(c) for r in rows] for c in columns}
@@ -862,7 +862,7 @@ def read_table(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     were written, except swept keys, which come back as text from CSV; see
     :func:`retype_rows`)."""
     if path.suffix.lower() == ".parquet":
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # the optional 'sweep' extra
 
         table = pq.read_table(path)
         raw = (table.schema.metadata or {}).get(b"dectrig_sweep")

@@ -107,7 +107,7 @@ def statespace_to_toml(sys: Any, K: ArrayLike, **kwargs: Any) -> str:
 def to_statespace(scenario: Scenario) -> tuple[Any, np.ndarray]:
     """An LTI scenario's plant as ``control.ss(A, B, I, 0)`` (every state measured) and
     its gain in python-control's sign (``u = -K x``)."""
-    import control
+    import control  # the optional 'control' extra
 
     spec = scenario.system
     if spec.kind != "lti" or spec.A is None or spec.B is None or spec.K is None:

@@ -99,7 +99,7 @@ def _check_file(path: Path) -> None:
 
 
 def _chunks(path: Path) -> tuple[list[Any], bool]:
-    from rerun.chunk import RrdReader
+    from rerun.chunk import RrdReader  # rerun: imported only to read a recording
 
     try:
         reader = RrdReader(str(path))
@@ -253,7 +253,7 @@ def _sum(xs: list[float]) -> float:
 
 def blueprint_views(path: Path | str) -> list[dict[str, Any]]:
     """The views of the blueprint stored in a recording: name, class, origin, contents."""
-    from rerun.chunk import RrdReader
+    from rerun.chunk import RrdReader  # rerun: imported only to read a recording
 
     path = Path(path)
     _check_file(path)

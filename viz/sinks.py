@@ -97,7 +97,7 @@ def open_sinks(
     port: int | None = None,
 ) -> Sinks:
     """Attach the file and/or server sinks to ``rec``; the blueprint goes into each."""
-    import rerun as rr
+    import rerun as rr  # rerun starts threads on import: only in the logger
 
     sinks: list[Any] = []
     if record is not None:
@@ -125,6 +125,6 @@ def open_sinks(
 
 def new_recording(run_id: str) -> rr.RecordingStream:
     """A recording stream of its own (not the global one), id = the run id."""
-    import rerun as rr
+    import rerun as rr  # rerun starts threads on import: only in the logger
 
     return rr.RecordingStream(APP_ID, recording_id=run_id)

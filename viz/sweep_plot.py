@@ -48,7 +48,7 @@ def plot_sweep(
     out: Path | str,
 ) -> list[Path]:
     """Write the figures into ``out`` (created); return their paths."""
-    import matplotlib
+    import matplotlib  # the optional 'report' extra
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
