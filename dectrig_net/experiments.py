@@ -43,7 +43,10 @@ from typing import Any
 
 import numpy as np
 
+from dectrig_net import __version__
+from dectrig_net.engine import simulate
 from dectrig_net.scenario import Scenario, ScenarioError, apply_overrides, to_toml
+from dectrig_net.setup import prepare
 
 RUN_LIMIT = 10_000  # runs (grid points x seeds) allowed without --yes
 COMBINATIONS_CHECKED = 1_000  # grids up to this many points have each point built up front
@@ -284,8 +287,6 @@ class Plan:
         return hashlib.sha256(f"{self.job.key}\n{grid}".encode()).hexdigest()[:16]
 
     def meta(self, *, complete: bool, done: int) -> dict[str, Any]:
-        from dectrig_net import __version__
-
         return {
             "format": TABLE_FORMAT,
             "version": __version__,
@@ -344,8 +345,6 @@ def check_plan(plan: Plan, *, limit: int = RUN_LIMIT, yes: bool = False) -> None
             f"{plan.runs} runs ({plan.grid.size} grid points x {len(plan.seeds)} seeds) exceed "
             f"the limit of {limit}; pass --yes to run them anyway",
         )
-    from dectrig_net.roles import prepare
-
     # Each value alone first, so that an unknown key or a bad value is named precisely.
     for key, vals in zip(plan.grid.keys, plan.grid.values, strict=True):
         for v in vals:
@@ -365,8 +364,6 @@ def check_plan(plan: Plan, *, limit: int = RUN_LIMIT, yes: bool = False) -> None
 
 
 def _checked(job: Job, overrides: tuple[str, ...], where: str) -> Scenario:
-    from dectrig_net.roles import prepare
-
     try:
         scn = apply_overrides(job.base, overrides)
         if len(overrides) == 1:
@@ -398,8 +395,6 @@ _SETUP_CACHE: dict[tuple[str, tuple[str, ...]], Any] = {}
 
 def _setup_for(job: Job, overrides: tuple[str, ...], seed: int) -> Any:
     """The point's Setup, built once per worker and point (the seed does not change it)."""
-    from dectrig_net.roles import prepare
-
     key = (job.key, overrides)
     setup = _SETUP_CACHE.get(key)
     if setup is None:
@@ -442,8 +437,6 @@ class VRecorder:
 
 def simulate_with_samples(setup: Any) -> tuple[dict[str, Any], tuple[np.ndarray, ...]]:
     """The summary and the plant's (t, x, V) telemetry of one in-process run."""
-    from dectrig_net.engine import simulate
-
     rec = VRecorder()
     summary = simulate(setup, rec)
     return summary, rec.arrays()
@@ -547,7 +540,7 @@ _CHILD: list[subprocess.Popen[bytes]] = []
 
 def run_networked(setup: Any) -> dict[str, Any]:
     """One run on the zenoh testbed in virtual time: ``dectrig run FILE --json --no-viz``."""
-    from dectrig_net.launcher import cli_command
+    from dectrig_net.launcher import cli_command  # imports zenoh: only for --testbed runs
 
     timeout = 120.0 + 30.0 * setup.duration
     with tempfile.TemporaryDirectory(prefix="dectrig-sweep-") as tmp:
@@ -678,7 +671,7 @@ def check_cluster_address(address: str) -> str:
 def _execute_dask(
     job: Job, tasks: Sequence[Task], on_row: Callable[[dict[str, Any]], None], address: str
 ) -> None:
-    from distributed import Client, as_completed
+    from distributed import Client, as_completed  # the optional 'sweep' extra
 
     try:
         client = Client(address, timeout="10s")
@@ -726,7 +719,7 @@ def aggregate(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> list[dict[
     """Per grid point: the swept values, n, and for each metric mean, std (n - 1) and the
     half width of the 95 % confidence interval of the mean (Student t); missing values
     (None, e.g. t_below of a run that never got there) are left out and counted."""
-    from scipy.stats import t as student_t
+    from scipy.stats import t as student_t  # only for aggregates: scipy.stats is slow to import
 
     metrics = metric_columns(rows, keys)
     groups: dict[int, list[dict[str, Any]]] = {}
@@ -827,7 +820,7 @@ def write_table(path: Path, rows: Sequence[dict[str, Any]], meta: dict[str, Any]
     columns = _columns(rows)
     tmp = path.with_name(f".{path.name}.tmp")
     if path.suffix.lower() == ".parquet":
-        import pyarrow as pa
+        import pyarrow as pa  # the optional 'sweep' extra
         import pyarrow.parquet as pq
 
         data = {c: [r.get(c) for r in rows] for c in columns}
@@ -869,7 +862,7 @@ def read_table(path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     were written, except swept keys, which come back as text from CSV; see
     :func:`retype_rows`)."""
     if path.suffix.lower() == ".parquet":
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # the optional 'sweep' extra
 
         table = pq.read_table(path)
         raw = (table.schema.metadata or {}).get(b"dectrig_sweep")

@@ -14,7 +14,7 @@ from typing import Any
 
 from dectrig_net.admission import COORDINATOR, SUPERVISOR
 from dectrig_net.console import say
-from dectrig_net.engine import summarize
+from dectrig_net.engine import summary_from_reports
 from dectrig_net.faults import (
     DEFAULT_LEASE,
     LOGGER_WAIT,
@@ -26,8 +26,9 @@ from dectrig_net.faults import (
     step_timeout,
 )
 from dectrig_net.protocol import finite
-from dectrig_net.roles import Setup, role_names
+from dectrig_net.setup import Setup
 from dectrig_net.stats import DelayHistogram
+from dectrig_net.topology import role_names
 from dectrig_net.transport import Bus, Inbound, run_key
 from dectrig_net.wire import DROP_KEY, OVER_KEY, STATUS_KEY, count, over_from_wire
 
@@ -343,12 +344,8 @@ class Supervisor:
         self._finishing = True
         self.bus.publish("ctl/finish", self.finish_message(t_end, stopped, final_steps))
         reports = self._collect_reports(t_end)
-        transport: dict[str, dict[str, Any]] = {}
-        for rep in reports.values():
-            for link, (mean, mx) in rep.get("transport", {}).items():
-                transport[link] = {"transport_mean": mean, "transport_max": mx}
         lost_sensors = {r: t for r, t in self.lost.items() if r.startswith("sensor/")}
-        summary = summarize(
+        summary = summary_from_reports(
             self.setup,
             reports,
             clock=self.clock,
@@ -357,7 +354,6 @@ class Supervisor:
             coordination=coordination,
             wall_time=time.perf_counter() - wall0,
             lost={int(r.split("/")[1]): t for r, t in lost_sensors.items()} or None,
-            extra_links=transport,
         )
         # Only when something happened, so that an undisturbed run's summary stays
         # identical to ``dectrig simulate``'s.

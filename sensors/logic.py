@@ -21,6 +21,7 @@ import numpy as np
 from dectrig_net.protocol import Envelope, Out
 from dectrig_net.segments import Segment, first_crossing, first_level_crossing
 from dectrig_net.systems import Vector
+from dectrig_net.topology import sensor_name
 
 
 class SensorLogic:
@@ -38,7 +39,7 @@ class SensorLogic:
         accumulation_window: float = 1e-6,
     ) -> None:
         self.index = index  # 1-based, as in the paper
-        self.name = f"sensor/{index}"
+        self.name = sensor_name(index)
         self.trigger = trigger
         self.w = float(w)
         self.T = float(T)
@@ -53,8 +54,6 @@ class SensorLogic:
         self.seg: Segment | None = None
         self.candidate = math.inf
         self.times: list[float] = []
-        self.values: list[float] = []
-        self.params_received = 0
         self._k_next = 0  # periodic: index of the next tick
         self._halt: str | None = None
 
@@ -79,7 +78,6 @@ class SensorLogic:
             elif env.kind == "params":
                 self.w = float(env.body["w"][self.index - 1])
                 self.T = float(env.body["T"][self.index - 1])
-                self.params_received += 1
                 changed = True
         # Granted at its own candidate with nothing new: searching again from t would
         # return t itself (the condition holds there), so the search is skipped.
@@ -95,32 +93,24 @@ class SensorLogic:
         return []
 
     def report(self) -> dict[str, Any]:
-        return {
-            "index": self.index,
-            "times": list(self.times),
-            "w": self.w,
-            "T": self.T,
-            "params_received": self.params_received,
-        }
+        # The summary takes w_i and T_i from the design (the same in every process).
+        return {"times": list(self.times)}
 
     # -- stepping ahead (``RoleRunner.propose``) ------------------------------
-    # Everything ``step`` changes. A step transmits at most once, so the lists are
-    # kept as their length and last entry.
-    _STATE = ("now", "seg", "candidate", "held", "t_last", "w", "T", "params_received",
-              "_k_next", "_halt")
+    # Everything ``step`` changes. A step transmits at most once, so the list of
+    # transmission times is kept as its length and last entry.
+    _STATE = ("now", "seg", "candidate", "held", "t_last", "w", "T", "_k_next", "_halt")
 
     def snapshot(self) -> tuple[Any, ...]:
-        return (tuple(getattr(self, a) for a in self._STATE),
-                len(self.times), self.times[-1:], self.values[-1:])
+        return tuple(getattr(self, a) for a in self._STATE), len(self.times), self.times[-1:]
 
     def restore(self, snap: tuple[Any, ...]) -> None:
-        state, n, last_time, last_value = snap
+        state, n, last = snap
         for a, v in zip(self._STATE, state, strict=True):
             setattr(self, a, v)
-        del self.times[n:], self.values[n:]
+        del self.times[n:]
         if len(self.times) < n:  # the step being restored had transmitted
-            self.times.extend(last_time)
-            self.values.extend(last_value)
+            self.times.extend(last)
 
     # -- trigger -------------------------------------------------------------
     def _x(self, ts: Vector) -> Vector:
@@ -133,7 +123,6 @@ class SensorLogic:
         value = self.seg.value(self.seg.comps.index(self.index - 1), t)
         self.held, self.t_last = value, t
         self.times.append(t)
-        self.values.append(value)
         if self.trigger == "periodic":
             self._k_next += 1
         n = self.acc_events

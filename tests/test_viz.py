@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import dectrig
 
 from viz import schema
-from viz.inspect import RecordingError, blueprint_views, load_recording, summary_of
+from viz.inspect import RecordingError, blueprint_views, load_recording, summary_from_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv").exists() else sys.executable
@@ -34,28 +35,10 @@ LVP_ICDS = [
 NOT_COMPARED = {"coordination", "wall_time", "recording"}
 
 
-def dectrig(*args: str, timeout: float = 150.0) -> subprocess.CompletedProcess[str]:
-    """``python -m dectrig_net ARGS`` in its own process group; killed whole on timeout."""
-    proc = subprocess.Popen(
-        [PY, "-m", "dectrig_net", *args],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        raise AssertionError(f"dectrig {' '.join(args)} timed out; stderr:\n{err}") from None
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
-
-
 def run_json(tmp: Path, scenario: str, duration: str) -> tuple[dict[str, Any], Path]:
     rrd = tmp / f"{scenario}.rrd"
-    cp = dectrig("run", scenario, "--duration", duration, "--json", "--record", str(rrd))
+    cp = dectrig("run", scenario, "--duration", duration, "--json", "--record", str(rrd),
+                 timeout=150)
     assert cp.returncode == 0, cp.stderr
     return json.loads(cp.stdout), rrd
 
@@ -149,7 +132,7 @@ def test_stopped_launcher_leaves_a_valid_recording(tmp_path: Path, sig: int) -> 
     assert verify.returncode == 0, verify.stdout + verify.stderr
     rec = load_recording(rrd)
     assert rec.footer
-    s = summary_of(rec)
+    s = summary_from_recording(rec)
     assert s["recording"]["complete"] is False
     assert sum(e["transmissions"] for e in s["sensors"]) > 10
     assert 0 < s["V_end"] < s["V0"]

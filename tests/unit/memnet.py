@@ -13,10 +13,11 @@ from collections.abc import Callable
 from typing import Any
 
 from dectrig_net.admission import SUPERVISOR
-from dectrig_net.engine import simulate, summarize
+from dectrig_net.engine import simulate, summary_from_reports
 from dectrig_net.rolenode import RoleNode
-from dectrig_net.roles import Setup, role_names
+from dectrig_net.setup import Setup
 from dectrig_net.supervisor import Supervisor
+from dectrig_net.topology import role_names
 from dectrig_net.transport import Inbound, decode, encode
 from dectrig_net.wire import OVER_KEY, over_from_wire
 
@@ -103,7 +104,7 @@ def networked(setup: Setup, seed: int, on_fault: str = "stop",
     for node in nodes.values():
         node.obs = None  # no logger
         if node.name == "plant":
-            node.runner.role.rate = 0.0  # type: ignore[attr-defined]
+            node.runner.role.telemetry_off()  # type: ignore[attr-defined]
     sup.bus.publish("ctl/start", {"clock": "virtual", "ahead": on_fault == "stop"})
     queue: deque[Inbound] = sup.bus.queue  # type: ignore[attr-defined]
     over = None
@@ -126,8 +127,8 @@ def networked(setup: Setup, seed: int, on_fault: str = "stop",
         if msg.key.startswith("report/"):
             sup._take_report(msg)
     assert set(sup.reports) == set(names), ("no report from", set(names) - set(sup.reports))
-    summary = summarize(setup, sup.reports, clock="virtual", end_time=t_end, stopped=stopped,
-                        coordination=coordination)
+    summary = summary_from_reports(setup, sup.reports, clock="virtual", end_time=t_end,
+                                   stopped=stopped, coordination=coordination)
     return summary, over
 
 

@@ -5,10 +5,10 @@ random order: the result equals ``simulate`` bit for bit, whatever the order."""
 from __future__ import annotations
 
 import pytest
+from memnet import networked, simulated
 
-from dectrig_net.roles import prepare
 from dectrig_net.scenario import apply_overrides, load_scenario
-from tests.memnet import networked, simulated
+from dectrig_net.setup import prepare
 
 IMPAIRED = ["network.controller_to_plant.latency=0.001",
             "network.sensor_to_controller.loss.model=\"bernoulli\"",
