@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controller.logic import ControllerLogic
@@ -60,8 +60,8 @@ def _decentralized_run(
     coeffs: list[float], held: float, w: float, T: float
 ) -> tuple[list[float], list[float]]:
     s = SensorLogic(1, trigger="decentralized", w=w, T=T, held=held)
-    s.step(0.0, [segment_env(poly_segment(0.0, coeffs))])
-    values = []
+    out = s.step(0.0, [segment_env(poly_segment(0.0, coeffs))])  # may transmit at t = 0
+    values = [o.body["value"] for o in out if o.kind == "tx"]
     for _ in range(10_000):  # bounded: the dwell T allows at most H / T transmissions
         t = s.next_time()
         if t > H:
@@ -77,6 +77,8 @@ def _decentralized_run(
     st.floats(0.01, 0.5),
     st.floats(1e-4, 5e-3),
 )
+@example([0.0, 7.0], 1.0, 0.25, 0.00390625)  # x_s far from x(0): a transmission at t = 0
+@example([0.0, 0.0], 1.0, 0.5, 0.00390625)  # constant x: only the one at t = 0
 def test_sensor_rule_against_a_brute_force_scan(
     coeffs: list[float], offset: float, w: float, T: float
 ) -> None:
