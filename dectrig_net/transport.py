@@ -260,7 +260,11 @@ class Bus:
                 key,
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE,
-                express=os.environ.get("DECTRIG_EXPRESS", "1") == "1",
+                # Sent at once. Through zenoh's batching queue (express=False) a lone
+                # ping-pong was sometimes faster, but whole runs were slower and far
+                # more variable on a busy two-core machine (5 s batch reactor: 6.1-11.1 s
+                # of wall time against 6.4-7.5 s).
+                express=True,
             )
             self._pubs[key] = pub
         return pub
