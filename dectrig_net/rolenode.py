@@ -105,6 +105,7 @@ class RoleNode:
         self.hosts_clock = name == COORDINATOR
         self.coordination: Coordination | None = None
         self.over_sent = False
+        self.clock_out: list[tuple[str, dict[str, Any]]] = []  # grants to send (``_pump``)
         if self.hosts_clock:
             others = [n for n in role_names(setup.n) if n != name]
             self.control_keys = [*(grant_key(n) for n in others), STATUS_KEY, OVER_KEY,
@@ -176,7 +177,10 @@ class RoleNode:
         o = {} if grant is None else grant_to_wire(grant, role, drop)
         if relayed:
             o["relay"] = relay_to_wire(relayed)
-        self.bus.publish(grant_key(role), o)
+        # Sent once our own step's messages are out (``_pump``): the input to the plant
+        # is on the critical path, the winning sensor's note that its proposal was
+        # taken is not, and a zenoh put costs tens of microseconds.
+        self.clock_out.append((grant_key(role), o))
 
     def _on_done(self, msg: Inbound) -> None:
         with self.lock:
@@ -303,6 +307,9 @@ class RoleNode:
         if self.start is None or self.done.is_set():
             return
         self._take_grants()
+        out, self.clock_out = self.clock_out, []
+        for key, o in out:
+            self.bus.publish(key, o)
         self._clock_over()
         self._finish_if_done()
 
