@@ -74,15 +74,21 @@ class Link:
         return deliver
 
     def snapshot(self) -> tuple[object, ...]:
-        """Everything ``transmit`` changes (to step a role ahead and back)."""
+        """Everything ``transmit`` changes (to step a role ahead and back). A link with
+        neither loss nor jitter draws nothing: its random stream is left out (setting a
+        generator's state costs more than the rest)."""
         st = self.stats
+        draws = self.spec.loss is not None or self.spec.jitter is not None
         return (st.sent, st.delivered, st.dropped, st.latency_sum, st.latency_max,
-                self._bad, self._last_delivery, self._rng.bit_generator.state)
+                self._bad, self._last_delivery,
+                self._rng.bit_generator.state if draws else None)
 
     def restore(self, snap: tuple[object, ...]) -> None:
         st = self.stats
         (st.sent, st.delivered, st.dropped, st.latency_sum, st.latency_max,  # type: ignore[assignment]
-         self._bad, self._last_delivery, self._rng.bit_generator.state) = snap
+         self._bad, self._last_delivery, rng) = snap
+        if rng is not None:
+            self._rng.bit_generator.state = rng
 
     def _lost(self, loss: Loss | None) -> bool:
         if loss is None:

@@ -55,3 +55,45 @@ def test_every_transmission_after_the_first_is_a_taken_proposal() -> None:
     # the result depend on when the loss was noticed).
     assert over_stop["proposals"] == tx - 1
     assert over_cont["proposals"] == 0
+
+
+@pytest.mark.parametrize("overrides", [None, IMPAIRED])
+def test_a_proposal_is_exactly_the_step_it_stands_for(overrides: list[str] | None) -> None:
+    """At every step of every sensor: stepping ahead and back leaves the sensor as it was;
+    a copy stepped for real at the proposal's time gives the proposal's answer and
+    messages (the links' random draws too); and committing leaves that copy's state."""
+    import copy
+
+    from dectrig_net.protocol import Coordinator, RoleRunner
+    from dectrig_net.setup import make_runner
+    from dectrig_net.topology import role_names
+
+    def state(r: RoleRunner) -> object:
+        return (r._snapshot(), r.role.times)  # type: ignore[attr-defined]
+
+    setup = setup_of("batch-reactor", 0.3, overrides)
+    names = role_names(setup.n)
+    runners = {n: make_runner(setup, n) for n in names}
+    coord = Coordinator(names, setup.duration)
+    checked = 0
+    while (grant := coord.plan()) is not None:
+        for n in grant.active:
+            runner = runners[n]
+            sent, _obs, done = runner.step(grant.t, grant.step)
+            if n.startswith("sensor/"):
+                before = copy.deepcopy(runner)
+                proposal = runner.propose()
+                assert repr(state(runner)) == repr(state(before))
+                if proposal is not None:
+                    real = copy.deepcopy(before)
+                    real_sent, _o, real_done = real.step(proposal.t)
+                    assert (real_sent, real_done) == (proposal.sent, proposal.done)
+                    taken = copy.deepcopy(runner)
+                    taken.commit()
+                    assert repr(state(taken)) == repr(state(real))
+                    checked += 1
+                runner.discard()
+            for env in sent:
+                runners[env.dst].receive(env)
+            coord.done(done)
+    assert checked > 50
