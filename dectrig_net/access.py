@@ -210,3 +210,114 @@ def apply(config: Any, entries: Mapping[str, Any]) -> Any:
     for key, value in entries.items():
         config.insert_json5(key, json.dumps(value))
     return config
+
+
+# -- what the run's processes use (the launcher, `dectrig router`, transport.Bus) ------------
+
+# "off" in every process of a run: no credentials, no ACL (the HMAC stays on; it has no
+# switch). Set by `dectrig run --no-access`; a router and its sessions must agree, since
+# zenoh refuses a session that presents credentials to a router without usrpwd and vice
+# versa (measured, docs/security.md).
+ACCESS_ENV = "DECTRIG_ACCESS"
+# A host's certificate directory (ca.pem, NAME.pem, NAME.key; see certs.py) and NAME, for
+# tls/ endpoints. Paths are no secret, but the files they name are 0600.
+CERTS_ENV = "DECTRIG_CERTS"
+HOST_ENV = "DECTRIG_HOST"
+# transport.NO_KEY: the public all-zero key of processes started without DECTRIG_RUN_KEY.
+# Passwords derived from it would be public too, so such processes use no usrpwd.
+_PUBLIC_KEY = bytes(32)
+
+
+def enabled(key: bytes, environ: Mapping[str, str] | None = None) -> bool:
+    """Whether a process holding ``key`` authenticates to its router (and, as a direct
+    peer, authenticates those who connect to it)."""
+    env = os.environ if environ is None else environ
+    value = env.get(ACCESS_ENV, "")
+    if value not in ("", "on", "off"):
+        raise AccessError(f"{ACCESS_ENV}={value!r}: expected on or off")
+    return value != "off" and bytes(key) != _PUBLIC_KEY
+
+
+def is_tls(endpoint: str) -> bool:
+    return endpoint.startswith("tls/")
+
+
+def tls_host(environ: Mapping[str, str] | None = None) -> tuple[str, Path]:
+    """(host name, certificate directory) from DECTRIG_HOST / DECTRIG_CERTS, checked for
+    presence only (``certs.verify_host`` checks the certificate itself)."""
+    env = os.environ if environ is None else environ
+    name, directory = env.get(HOST_ENV, ""), env.get(CERTS_ENV, "")
+    if not name or not directory:
+        raise AccessError(
+            f"tls/ endpoints need this host's certificate: set {CERTS_ENV} to its "
+            f"certificate directory and {HOST_ENV} to its name (see `dectrig certs`)"
+        )
+    from dectrig_net.certs import CertError, host_files
+
+    try:
+        files = host_files(directory, name)
+    except CertError as exc:
+        raise AccessError(f"{HOST_ENV}: {exc}") from None
+    for path in (files.ca, files.cert, files.key):
+        if not path.is_file():
+            raise AccessError(f"host {name}: {path}: no such file ({CERTS_ENV}={directory})")
+    return name, Path(directory)
+
+
+def _tls_files(environ: Mapping[str, str] | None) -> tuple[str, Any]:
+    from dectrig_net.certs import host_files
+
+    name, directory = tls_host(environ)
+    return name, host_files(directory, name)
+
+
+@contextlib.contextmanager
+def session_entries(
+    key: bytes, run_id: str, *, connect: str, peer: bool,
+    environ: Mapping[str, str] | None = None,
+) -> Iterator[Entries]:
+    """The entries of a run's session (a role, the supervisor, the logger), valid while
+    the block lasts: open the session inside it.
+
+    * usrpwd credentials of the run's user (unless :func:`enabled` says no);
+    * a direct ``peer`` also gets a dictionary with the run's user: zenoh then makes
+      whoever connects to the peer's own listener authenticate as well, so a foreign
+      session cannot read the run by connecting straight to a role (measured: a peer
+      without a dictionary refuses even the run's own sessions on its listener, and a
+      peer without usrpwd admits anybody);
+    * the host's certificate when ``connect`` is a ``tls/`` endpoint.
+    """
+    entries: Entries = {}
+    if is_tls(connect):
+        _name, files = _tls_files(environ)
+        entries.update(tls_connect_entries(files.ca, files.cert, files.key))
+    if not enabled(key, environ):
+        yield entries
+        return
+    user = run_user(run_id)
+    entries.update(client_entries(user, password_for(key, run_id, user)))
+    if not peer:
+        yield entries
+        return
+    with dictionary_file(key, run_id, [user]) as path:
+        yield {**entries, "transport/auth/usrpwd/dictionary_file": str(path)}
+
+
+@contextlib.contextmanager
+def router_session_entries(
+    key: bytes, run_id: str | None, *, listen: str,
+    environ: Mapping[str, str] | None = None,
+) -> Iterator[Entries]:
+    """The entries of a run's router: the dictionary of the run's user and the ACL that
+    confines the run's sessions to ``dectrig/<run_id>/**`` (unless :func:`enabled` says
+    no or there is no ``run_id``); its certificate for a ``tls/`` endpoint."""
+    entries: Entries = {}
+    if is_tls(listen):
+        _name, files = _tls_files(environ)
+        entries.update(tls_listen_entries(files.ca, files.cert, files.key))
+    if run_id is None or not enabled(key, environ):
+        yield entries
+        return
+    user = run_user(run_id)
+    with dictionary_file(key, run_id, [user]) as path:
+        yield {**entries, **router_entries(run_id, path, [user])}

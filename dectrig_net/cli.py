@@ -85,6 +85,50 @@ def _check_connection(connect: str, run_id: str) -> None:
         check_run_id(run_id)
     except TransportError as exc:
         raise fail(str(exc)) from None
+    _check_certificate(connect)
+
+
+def _check_certificate(endpoint: str) -> None:
+    """For a tls/ endpoint: this host's certificate (DECTRIG_CERTS, DECTRIG_HOST) is there
+    and signed by the lab CA, checked before connecting, since zenoh would only report a
+    timeout. The error names the host and the file."""
+    from dectrig_net import access
+    from dectrig_net.certs import CertError, host_files, verify_host
+
+    if not access.is_tls(endpoint):
+        return
+    try:
+        name, directory = access.tls_host()
+        verify_host(host_files(directory, name))
+    except access.AccessError as exc:
+        raise fail(str(exc)) from None
+    except CertError as exc:
+        raise fail(f"host {name}: {exc}") from None
+
+
+def _router_access(run_id: str | None, listen: str) -> bytes:
+    """The run key of a router that admits only one run's sessions (`dectrig router
+    --run-id`); refuses the two mismatches that would leave every role timing out."""
+    import os
+
+    from dectrig_net import access
+    from dectrig_net.transport import RUN_KEY_ENV, TransportError, check_run_id, run_key
+
+    try:
+        key = run_key()
+        on = access.enabled(key)
+        if run_id is not None:
+            check_run_id(run_id)
+    except (TransportError, access.AccessError) as exc:
+        raise fail(str(exc)) from None
+    if run_id is None and on:
+        raise fail(f"{RUN_KEY_ENV} is set, so the run's processes authenticate: give the "
+                   f"router --run-id RUN too (or set {access.ACCESS_ENV}=off everywhere)")
+    if run_id is not None and not os.environ.get(RUN_KEY_ENV):
+        raise fail(f"--run-id: the router derives the run's passwords from {RUN_KEY_ENV}; "
+                   "set it (the same hex key as every process of the run)")
+    _check_certificate(listen)
+    return key
 
 
 def _check_clock_options(clock: str, speed: float) -> None:
@@ -330,6 +374,22 @@ def _apply_role_wait(seconds: float | None) -> None:
         raise fail(f"{ROLE_WAIT_ENV}: {exc}") from None
 
 
+def _apply_access(on: bool, listen: str) -> None:
+    """--no-access, passed on as DECTRIG_ACCESS=off to every process of the run (the
+    supervisor runs in this one); a malformed variable is refused before anything starts."""
+    import os
+
+    from dectrig_net import access
+
+    if not on:
+        os.environ[access.ACCESS_ENV] = "off"
+    try:
+        access.enabled(b"\x01" * 32)
+    except access.AccessError as exc:
+        raise fail(str(exc)) from None
+    _check_certificate(listen)
+
+
 def _check_host(processes: int) -> None:
     """Refuse, before anything starts, a run this machine cannot host."""
     from dectrig_net.capacity import prepare_host
@@ -383,6 +443,16 @@ def run(
             "longer while roles are still arriving; also DECTRIG_ROLE_WAIT)",
         ),
     ] = None,
+    access_control: Annotated[
+        bool,
+        typer.Option(
+            "--access/--no-access",
+            help="The router admits only the run's processes (zenoh user/password derived "
+            "from the run key) and confines them to the run's namespace, and so does each "
+            "process's own listener. --no-access (also DECTRIG_ACCESS=off) lets any local "
+            "zenoh session read the run; forged messages are refused either way",
+        ),
+    ] = True,
 ) -> None:
     """Run the testbed: a zenoh router and one OS process per role."""
     from dectrig_net.faults import RunAborted, install_signal_handlers
@@ -409,6 +479,7 @@ def run(
         except TransportError as exc:
             raise fail(f"--run-id: {exc}") from None
     _apply_role_wait(role_wait)
+    _apply_access(access_control, listen)
     setup = _setup(scenario, seed, duration, set_)
     _check_host(setup.n + 4 + (0 if no_viz else 1))  # roles, router, launcher, logger
     _warn_if_long(setup, "run")
@@ -476,20 +547,30 @@ def router(
     listen: Annotated[str, typer.Option(help="Endpoint to listen on")] = "tcp/127.0.0.1:0",
     parent_pid: Annotated[int | None, typer.Option(hidden=True)] = None,
     lease: LeaseOpt = DEFAULT_LEASE,
+    run_id: Annotated[
+        str | None,
+        typer.Option(
+            "--run-id",
+            help="Admit only this run's sessions (passwords derived from DECTRIG_RUN_KEY, "
+            "which must be set) and confine them to its namespace; needed whenever the "
+            "run's processes hold a key",
+        ),
+    ] = None,
 ) -> None:
     """A zenoh router (prints the endpoint it listens on, then serves until stopped)."""
     from dectrig_net.faults import install_signal_handlers
-    from dectrig_net.launcher import serve_router
-    from dectrig_net.transport import TransportError, check_endpoint, open_router
+    from dectrig_net.launcher import open_run_router, serve_router
+    from dectrig_net.transport import TransportError, check_endpoint
 
     try:
         check_endpoint(listen)
     except TransportError as exc:
         raise fail(f"--listen: {exc}") from None
     _check_fault_options(lease)
+    key = _router_access(run_id, listen)
     install_signal_handlers()
     try:
-        session, locators = open_router(listen, lease_ms=round(1000 * lease))
+        session, locators = open_run_router(listen, lease, key, run_id)
     except Exception as exc:  # zenoh raises its own error type for a busy port
         raise fail(f"cannot listen on {listen}: {exc}", 1) from None
     serve_router(session, locators[0], parent_pid)

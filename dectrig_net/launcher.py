@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dectrig_net.access import router_session_entries
 from dectrig_net.auth import new_run_key
 from dectrig_net.console import say
 from dectrig_net.faults import DEFAULT_LEASE, RunAborted, install_signal_handlers
@@ -249,11 +250,23 @@ def serve_router(session: Any, endpoint: str, parent_pid: int | None) -> None:
         session.close()
 
 
-def _router_main(listen: str, lease: float, parent_pid: int) -> int:
+def open_run_router(
+    listen: str, lease: float, key: bytes, run_id: str | None
+) -> tuple[Any, list[str]]:
+    """The router of a run: it admits only the run's sessions and confines them to the
+    run's namespace (access control, unless DECTRIG_ACCESS=off), over tls/ with this
+    host's certificate. The dictionary file exists only while zenoh opens."""
+    with router_session_entries(key, run_id, listen=listen) as entries:
+        return open_router(listen, lease_ms=round(1000 * lease), entries=entries)
+
+
+def _router_main(
+    listen: str, lease: float, parent_pid: int, key: bytes, run_id: str | None
+) -> int:
     """``dectrig router`` in a forked child (the launcher checked its options already)."""
     install_signal_handlers()
     try:
-        session, locators = open_router(listen, lease_ms=round(1000 * lease))
+        session, locators = open_run_router(listen, lease, key, run_id)
     except Exception as exc:  # zenoh raises its own error type for a busy port
         say(f"error: cannot listen on {listen}: {exc}")
         return 1
@@ -276,16 +289,24 @@ def _read_line(fd: int, timeout: float) -> str | None:
     return data.split(b"\n", 1)[0].decode().strip()
 
 
-def start_router(group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE) -> str:
-    """Start ``dectrig router`` and read the endpoint it really listens on."""
+def start_router(
+    group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE,
+    key: bytes | None = None, run_id: str | None = None,
+) -> str:
+    """Start ``dectrig router`` and read the endpoint it really listens on. With ``key``
+    and ``run_id`` (the key in the children's environment, see Launch.run) it admits only
+    the run's sessions."""
     me = os.getpid()
     argv = cli_command(
-        "router", "--listen", listen, "--parent-pid", str(me), "--lease", repr(lease)
+        "router", "--listen", listen, "--parent-pid", str(me), "--lease", repr(lease),
+        *([] if run_id is None else ["--run-id", run_id]),
     )
     proc: subprocess.Popen[bytes] | Forked
     if can_fork():
         r, w = os.pipe()
-        proc = group.fork("router", argv, lambda: _router_main(listen, lease, me), stdout_fd=w)
+        k = bytes(32) if key is None else key
+        proc = group.fork("router", argv, lambda: _router_main(listen, lease, me, k, run_id),
+                          stdout_fd=w)
         os.close(w)
         proc.stdout = os.fdopen(r, "rb")
     else:
@@ -293,7 +314,7 @@ def start_router(group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE)
     assert proc.stdout is not None
     line = _read_line(proc.stdout.fileno(), ROUTER_START_TIMEOUT)
     result = [] if line is None else [line]
-    if not result or not result[0].startswith("tcp/"):
+    if not result or not result[0].startswith(("tcp/", "tls/")):
         try:  # its output ended: it is exiting (it said why on stderr)
             rc = proc.wait(timeout=2.0) if result else None
         except subprocess.TimeoutExpired:
@@ -404,7 +425,8 @@ class Launch:
             common = [str(scenario_file), "--run-id", self.run_id, "--seed", str(self.setup.seed),
                       *(["--direct"] if self._direct else [])]
             try:
-                endpoint = start_router(self.group, self.listen, self.lease)
+                endpoint = start_router(self.group, self.listen, self.lease,
+                                        key=self.run_key, run_id=self.run_id)
                 mark("router", "launcher")
                 if self.on_router is not None:
                     self.on_router(self.run_id, endpoint)

@@ -12,6 +12,7 @@ never exits.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -25,6 +26,7 @@ from typing import Any
 
 import zenoh
 
+from dectrig_net import access as zaccess
 from dectrig_net.auth import AuthError, Sealer, Verifier, key_from_env
 
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
@@ -109,10 +111,13 @@ def make_config(
 
 
 def open_router(
-    listen: str = LOOPBACK_LISTEN, lease_ms: int | None = None
+    listen: str = LOOPBACK_LISTEN, lease_ms: int | None = None,
+    entries: zaccess.Entries | None = None,
 ) -> tuple[zenoh.Session, list[str]]:
-    """A router session and the locators it really listens on (the OS picks port 0)."""
-    session = zenoh.open(make_config("router", listen=[listen], lease_ms=lease_ms))
+    """A router session and the locators it really listens on (the OS picks port 0).
+    ``entries``: extra config (access control, TLS; see ``access.router_session_entries``)."""
+    cfg = make_config("router", listen=[listen], lease_ms=lease_ms)
+    session = zenoh.open(zaccess.apply(cfg, entries or {}))
     zid = str(session.zid())
     locators: list[str] = []
     for _ in range(50):
@@ -168,20 +173,27 @@ class Bus:
         key: bytes,
         lease_ms: int | None = None,
         direct: bool = False,
+        access: zaccess.Entries | None = None,
     ) -> None:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.run_id = check_run_id(run_id)
         self.name = name
+        # access: extra config entries; None: the run's credentials (and certificate)
+        # as access.session_entries derives them from the key and the environment.
         try:
-            self.session = zenoh.open(
-                make_config(
+            entries = (zaccess.session_entries(key, run_id, connect=connect, peer=direct)
+                       if access is None else contextlib.nullcontext(access))
+            with entries as extra:
+                cfg = make_config(
                     "peer" if direct else "client",
                     connect=[connect],
                     listen=[LOOPBACK_LISTEN] if direct else None,
                     namespace=namespace_for(run_id),
                     lease_ms=lease_ms,
                 )
-            )
+                self.session = zenoh.open(zaccess.apply(cfg, extra))
+        except zaccess.AccessError as exc:
+            raise TransportError(str(exc)) from None
         except Exception as exc:  # zenoh.ZError; its text ends in a Rust source location
             reason = str(exc).split(" at /", 1)[0]
             raise TransportError(

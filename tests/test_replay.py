@@ -2,7 +2,11 @@
 foreign zenoh session and, while the run goes on, replays what it saw and forges new
 messages from it (same keys and fields, altered values, sequence numbers ahead). The
 run's results are those of an undisturbed run, and every injected message is refused
-and counted by the process it reached (``"malformed"`` in the summary)."""
+and counted by the process it reached (``"malformed"`` in the summary).
+
+The run is started with ``--no-access``: with the router's access control on (the
+default) the attacker could not even connect (tests/test_run_access.py); here it is
+off so that the message authentication is tested on its own, as the last line."""
 
 from __future__ import annotations
 
@@ -53,7 +57,7 @@ def test_replayed_and_forged_messages_are_refused_and_change_nothing() -> None:
     run_id = f"replay-{secrets.token_hex(3)}"
     proc = subprocess.Popen(
         [sys.executable, "-m", "dectrig_net", "run", "batch-reactor", "--duration",
-         str(duration), "--no-viz", "--json", "--run-id", run_id],
+         str(duration), "--no-viz", "--json", "--run-id", run_id, "--no-access"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     seen: list[tuple[str, bytes]] = []

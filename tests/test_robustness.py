@@ -154,6 +154,11 @@ class Run:
     folder: Any = field(init=False)
     seen: dict[int, tuple[str, int | None]] = field(default_factory=dict)  # pid -> role, start
     seen_run_id: str | None = None
+    # These tests connect foreign zenoh sessions to the run (to watch its steps, to flood
+    # it with junk): the router's access control, which would refuse them at the door,
+    # stays off, so that what they test (the HMAC layer, faults) is reached.
+    # tests/test_run_access.py runs with it on.
+    access: bool = False
 
     def __post_init__(self) -> None:
         self.folder = tempfile.TemporaryDirectory(prefix="dectrig-test-")
@@ -169,6 +174,7 @@ class Run:
                 stderr=err,
                 cwd=ROOT,
                 start_new_session=True,  # a terminal's signals are for pytest, not the run
+                env={**os.environ, "DECTRIG_ACCESS": "on" if self.access else "off"},
             )
 
     def scan(self) -> dict[str, int]:
