@@ -395,16 +395,19 @@ class Topology:
         return leftovers
 
     # -- processes ---------------------------------------------------------
-    def start(self, host: str, name: str, argv: Sequence[str]) -> Proc:
+    def start(
+        self, host: str, name: str, argv: Sequence[str], env: dict[str, str] | None = None
+    ) -> Proc:
         """Start ``argv`` inside ``host`` in its own process group, output to files.
 
         ``ip netns exec`` execs the command, so the child is the command itself.
+        ``env``: variables added to this process's environment (a host's certificate).
         """
         if self.workdir is None:
             raise NetnsError("the topology is not open")
         stem = self.workdir / f"{len(self.procs):02d}-{re.sub(r'[^A-Za-z0-9_.-]', '_', name)}"
         out, err = stem.with_suffix(".out"), stem.with_suffix(".err")
-        env = dict(os.environ)
+        env = {**os.environ, **(env or {})}
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
         with out.open("wb") as fo, err.open("wb") as fe:
             popen = subprocess.Popen(
