@@ -271,6 +271,16 @@ def _tls_files(environ: Mapping[str, str] | None) -> tuple[str, Any]:
     return name, host_files(directory, name)
 
 
+# With usrpwd, two peers that learn of each other at once and both connect were often
+# left with no link at all (zenoh closes the second handshake with "INVALID", and in a
+# race both): 1-3 of the 21 pairs of a 4-sensor run went through the router instead
+# (measured, docs/security.md). Letting only the peer with the greater zenoh id connect
+# leaves no race.
+PEER_LINKS: Entries = {
+    "scouting/gossip/autoconnect_strategy": {"peer": {"to_peer": "greater-zid"}}
+}
+
+
 @contextlib.contextmanager
 def session_entries(
     key: bytes, run_id: str, *, connect: str, peer: bool,
@@ -300,7 +310,7 @@ def session_entries(
         yield entries
         return
     with dictionary_file(key, run_id, [user]) as path:
-        yield {**entries, "transport/auth/usrpwd/dictionary_file": str(path)}
+        yield {**entries, "transport/auth/usrpwd/dictionary_file": str(path), **PEER_LINKS}
 
 
 @contextlib.contextmanager

@@ -193,6 +193,53 @@ def test_foreign_sessions_cannot_reach_a_run(on: bool) -> None:
     assert comparable(summary) == comparable(simulated("batch-reactor", duration))
 
 
+def established(pids: list[int]) -> list[tuple[int, int]]:
+    """(pid, remote port) of every established TCP connection of ``pids`` (IPv4)."""
+    inode_pid: dict[str, int] = {}
+    for pid in pids:
+        for fd in Path(f"/proc/{pid}/fd").iterdir():
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inode_pid[target[8:-1]] = pid
+    found = []
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[9] in inode_pid and f[3] == "01":  # 01: ESTABLISHED
+            found.append((inode_pid[f[9]], int(f[2].split(":")[1], 16)))
+    return found
+
+
+@pytest.mark.timeout(120)
+def test_with_access_on_every_pair_of_processes_is_linked_directly() -> None:
+    """usrpwd on the peers must not cost the direct links (access.PEER_LINKS): every
+    pair of the run's processes (the supervisor is the launcher's) has a TCP link of its
+    own, besides each one's link to the router."""
+    run = Run(["batch-reactor", "--no-viz", "--json", "--duration", "30"], access=True)
+    try:
+        procs = run.wait_processes(ROLES4)
+        members = {**{r: pid for r, pid in procs.items() if r != "router"},
+                   "supervisor": run.proc.pid}
+        owner = {s[3]: r for r, pid in {**members, "router": procs["router"]}.items()
+                 for s in listening_sockets([pid]) if s[1] == "tcp"}
+        by_pid = {pid: r for r, pid in members.items()}
+        deadline, missing = time.monotonic() + 20, ["?"]
+        while missing and time.monotonic() < deadline:
+            pairs = {frozenset((by_pid[pid], owner[port]))
+                     for pid, port in established(list(members.values()))
+                     if port in owner and owner[port] != "router"}
+            names = sorted(members)
+            missing = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]
+                       if frozenset((a, b)) not in pairs]
+            time.sleep(0.2)
+        assert run.proc.poll() is None, "the run ended before its links were seen"
+    finally:
+        run.kill()
+    assert not missing, missing
+
+
 # -- a run started by hand, with a role missing -------------------------------------------
 
 
