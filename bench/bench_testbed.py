@@ -163,7 +163,9 @@ def free_port() -> int:
 def bus_pong(endpoint: str, count: int) -> None:
     from dectrig_net.transport import Bus
 
-    bus = Bus(endpoint, "bench", name="pong", key=BENCH_KEY, direct=True)
+    # access={}: the raw router asks for no credentials (user/password costs nothing per
+    # message; bench_security.py measures a whole run with and without it)
+    bus = Bus(endpoint, "bench", name="pong", key=BENCH_KEY, direct=True, access={})
     try:
         bus.declare(PONG_KEY)
         n = [0]
@@ -194,7 +196,7 @@ def bus_one_way(pings: int) -> dict[str, float]:
     try:
         time.sleep(0.5)
         far = subprocess.Popen([*here, "--bus-pong", endpoint, str(pings + WARMUP)])
-        bus = Bus(endpoint, "bench", name="ping", key=BENCH_KEY, direct=True)
+        bus = Bus(endpoint, "bench", name="ping", key=BENCH_KEY, direct=True, access={})
         got = threading.Event()
         at = [0.0]
 
@@ -265,6 +267,7 @@ def main() -> None:
 
     before = latencies(args.pings)
     virt, total = networked("--duration", str(args.duration))
+    plain, _ = networked("--duration", str(args.duration), "--no-access")
     after = latencies(args.pings)
     L = {k: 0.5 * (before[k]["p50"] + after[k]["p50"]) for k in before}
 
@@ -332,6 +335,9 @@ def main() -> None:
                 f"  transport {name:<26} mean {1e3 * link['transport_mean']:6.3f} ms"
                 f"   max {1e3 * link['transport_max']:6.3f} ms"
             )
+    # added last, so that the lines above keep their places
+    print(f"\nvirtual time as above with --no-access: wall {float(plain['wall_time']):.2f} s "
+          f"(the run with access control takes {wall / float(plain['wall_time']):.2f} x that)")
 
 
 if __name__ == "__main__":
