@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -307,3 +308,39 @@ def test_a_foreign_token_does_not_stand_in_for_a_missing_role(on: bool) -> None:
     else:  # the hole that access control closes: the token counted as sensor 4 present
         assert intruder is not None
         assert "did not come up" not in err and "not connected" in err and "sensor/4" in err, err
+
+
+# -- tls/ on loopback through `dectrig run` (no root needed) ---------------------------------
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
+def test_dectrig_run_over_tls_on_loopback_and_a_foreign_certificate(tmp_path: Path) -> None:
+    from conftest import dectrig as cli
+
+    from dectrig_net.certs import init_ca, issue_host
+
+    lab, evil = tmp_path / "lab", tmp_path / "evil"
+    init_ca(lab)
+    issue_host(lab, "local", ["127.0.0.1"])
+    init_ca(evil)
+    issue_host(evil, "local", ["127.0.0.1"])
+    shutil.copy2(lab / "ca.pem", evil / "ca.pem")  # trusts the lab CA, holds another's cert
+    args = ("run", "batch-reactor", "--duration", "2", "--no-viz", "--json",
+            "--listen", "tls/127.0.0.1:0")
+    env = {"DECTRIG_CERTS": str(lab), "DECTRIG_HOST": "local"}
+    proc = subprocess.run([sys.executable, "-m", "dectrig_net", *args], capture_output=True,
+                          text=True, timeout=110, cwd=ROOT, env={**os.environ, **env})
+    assert proc.returncode == 0, proc.stderr
+    assert "router tls/127.0.0.1:" in proc.stderr
+    summary = json.loads(proc.stdout)
+    assert comparable(summary) == comparable(simulated("batch-reactor", 2.0))
+    bad = subprocess.run([sys.executable, "-m", "dectrig_net", *args], capture_output=True,
+                         text=True, timeout=60, cwd=ROOT,
+                         env={**os.environ, **env, "DECTRIG_CERTS": str(evil)})
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
+    assert bad.stderr.startswith(
+        f"error: host local: certificate {evil / 'local.pem'} is not signed by the CA"
+    ), bad.stderr
+    assert cli("run", "batch-reactor", "--no-viz", "--listen", "tls/127.0.0.1:0").stderr \
+        .startswith("error: tls/ endpoints need this host's certificate")
