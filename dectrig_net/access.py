@@ -313,6 +313,20 @@ def session_entries(
         yield {**entries, "transport/auth/usrpwd/dictionary_file": str(path), **PEER_LINKS}
 
 
+def refusal_hint(key: bytes) -> str:
+    """What to check when a router does not admit a session: zenoh says only "Timeout"
+    whether nobody listens or the router refused the credentials."""
+    try:
+        on = enabled(key)
+    except AccessError:
+        return ""
+    if on:
+        return (" With access control on, the router must also be this run's (`dectrig "
+                "router --run-id RUN`) and hold the same DECTRIG_RUN_KEY.")
+    return (" Without credentials (no run key, or DECTRIG_ACCESS=off), a router that "
+            "asks for them (--run-id) refuses the session.")
+
+
 @contextlib.contextmanager
 def router_session_entries(
     key: bytes, run_id: str | None, *, listen: str,

@@ -198,7 +198,7 @@ class Bus:
             reason = str(exc).split(" at /", 1)[0]
             raise TransportError(
                 f"cannot connect to the router at {connect} ({reason}); is it running, "
-                "and is this its endpoint?"
+                "and is this its endpoint?" + zaccess.refusal_hint(key)
             ) from None
         self.sealer = Sealer(key, run_id, name)
         self.verifier = Verifier(key, run_id)
