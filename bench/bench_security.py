@@ -70,15 +70,30 @@ def one_run(variant: str, duration: float) -> dict[str, Any]:
     if variant == "no-access":
         os.environ["DECTRIG_ACCESS"] = "off"
     elif variant == "no-hmac":
+        from dectrig_net.launcher import can_fork
+
+        if not can_fork():  # spawned roles would not have the stand-in: the run would hang
+            raise RuntimeError("no-hmac needs forked roles (unset DECTRIG_SPAWN)")
         transport.Sealer = PlainSealer  # type: ignore[misc, assignment]
         transport.Verifier = PlainVerifier  # type: ignore[misc, assignment]
     setup = prepare(load_scenario("batch-reactor"), duration=duration)
+    cpu0 = cpu_seconds()
     summary = Launch(setup, clock="virtual").run()
+    cpu = cpu_seconds() - cpu0  # the roles and the router are reaped children by now
     coord = summary["coordination"]
     sent = sum(int(link["sent"]) for link in summary["links"].values())
-    return {"wall": float(summary["wall_time"]), "messages": int(coord["messages"]) + sent,
+    return {"wall": float(summary["wall_time"]), "cpu": cpu,
+            "messages": int(coord["messages"]) + sent,
             "tx": sum(s["transmissions"] for s in summary["sensors"]),
             "stopped": summary["stopped"]}
+
+
+def cpu_seconds() -> float:
+    """User + system CPU of this process and its reaped children."""
+    import resource
+
+    me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def seal_open_cost(n: int = 20000) -> float:
@@ -115,22 +130,29 @@ def main() -> None:
             if r["stopped"] is not None:
                 raise RuntimeError(f"variant {v} stopped: {r['stopped']}")
             runs[v].append(r)
-    wall = {v: statistics.median(r["wall"] for r in rs) for v, rs in runs.items()}
     msgs = statistics.median(r["messages"] for r in runs["default"])
     tx = runs["default"][0]["tx"]
     print(f"batch-reactor, virtual time, {args.duration} s of plant time, no logger, "
-          f"{args.rounds} rounds (median wall time of the run):")
+          f"{args.rounds} rounds; wall time of the run and CPU of all its processes:")
+    # Median and best round: on a shared machine the best round is the least disturbed.
+    stat: dict[str, dict[str, float]] = {}
     for v in VARIANTS:
-        each = ", ".join(f"{r['wall']:.2f}" for r in runs[v])
-        print(f"  {v:<10} wall {wall[v]:7.3f} s   ratio to default "
-              f"{wall[v] / wall['default']:5.3f}   (rounds: {each})")
-    print(f"  the HMAC costs     {wall['default'] / wall['no-hmac']:5.3f} x the run without it")
-    print(f"  access control     {wall['default'] / wall['no-access']:5.3f} x the run without it")
+        walls, cpus = [r["wall"] for r in runs[v]], [r["cpu"] for r in runs[v]]
+        stat[v] = {"wall": statistics.median(walls), "best": min(walls),
+                   "cpu": statistics.median(cpus), "cpu_best": min(cpus)}
+        each = ", ".join(f"{w:.2f}" for w in walls)
+        print(f"  {v:<10} wall median {stat[v]['wall']:6.3f} s, best {stat[v]['best']:6.3f} s;"
+              f"  CPU median {stat[v]['cpu']:6.3f} s, best {stat[v]['cpu_best']:6.3f} s"
+              f"   (walls: {each})")
+    for label, v in (("the HMAC", "no-hmac"), ("access control", "no-access")):
+        ratios = "   ".join(f"{m} {stat['default'][m] / stat[v][m]:5.3f}"
+                           for m in ("wall", "best", "cpu", "cpu_best"))
+        print(f"  {label:<15} costs x (default / {v}): {ratios}")
     cost = seal_open_cost()
-    share = cost * msgs / wall["default"]
+    share = cost * msgs / stat["default"]["best"]
     print(f"  seal + open {1e6 * cost:.2f} us x {msgs:.0f} messages (coordination and link "
           f"sends, {msgs / tx:.2f} per transmission) = {1e3 * cost * msgs:.1f} ms, "
-          f"{100 * share:.2f} % of the run's wall time (a lower bound: plant segments and "
+          f"{100 * share:.2f} % of the run's best wall time (a lower bound: plant segments and "
           "second receivers not counted)")
 
 
