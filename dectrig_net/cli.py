@@ -374,6 +374,21 @@ def _apply_role_wait(seconds: float | None) -> None:
         raise fail(f"{ROLE_WAIT_ENV}: {exc}") from None
 
 
+def _given_run_key() -> dict[str, bytes]:
+    """DECTRIG_RUN_KEY, if the user set it, as the run's key (so that their own zenoh
+    tools can authenticate to the run); otherwise the launcher makes a random one."""
+    import os
+
+    from dectrig_net.transport import RUN_KEY_ENV, TransportError, run_key
+
+    if not os.environ.get(RUN_KEY_ENV):
+        return {}
+    try:
+        return {"run_key": run_key()}
+    except TransportError as exc:
+        raise fail(str(exc)) from None
+
+
 def _apply_access(on: bool, listen: str) -> None:
     """--no-access, passed on as DECTRIG_ACCESS=off to every process of the run (the
     supervisor runs in this one); a malformed variable is refused before anything starts."""
@@ -515,6 +530,7 @@ def run(
         viewer_argv=viewer_argv,
         on_router=None if quiet else _announce_run,
         **({} if run_id is None else {"run_id": run_id}),
+        **_given_run_key(),
     )
     try:
         summary = launch.run()

@@ -73,7 +73,9 @@ def foreign_config(mode: str, endpoint: str, run_id: str, entries: dict[str, Any
 
 
 def attack(label: str, mode: str, endpoint: str, run_id: str,
-           entries: dict[str, Any]) -> Attempt:
+           entries: dict[str, Any], meddle: bool = True) -> Attempt:
+    """Open a session; if it opens, listen (and, if ``meddle``, declare tokens and
+    publish junk) for up to LISTEN_WAIT s."""
     got = Attempt(label)
     try:
         session = zenoh.open(foreign_config(mode, endpoint, run_id, entries))
@@ -95,11 +97,11 @@ def attack(label: str, mode: str, endpoint: str, run_id: str,
         keep = [
             session.declare_subscriber("**", on_data),
             session.liveliness().declare_subscriber("alive/**", on_alive, history=True),
-            *(session.liveliness().declare_token(t) for t in TOKENS),
+            *(session.liveliness().declare_token(t) for t in TOKENS if meddle),
         ]
         deadline = time.monotonic() + LISTEN_WAIT
         while time.monotonic() < deadline:
-            for key in JUNK_KEYS:
+            for key in JUNK_KEYS if meddle else ():
                 session.put(key, b'{"reason": "forged by a foreign session"}')
                 got.put += 1
             with lock:
@@ -133,15 +135,19 @@ def listener_of(pid: int, timeout: float = 30.0) -> str:
 
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("on", [True, False], ids=["access-on", "control-no-access"])
-def test_foreign_sessions_cannot_reach_a_run(on: bool) -> None:
+def test_foreign_sessions_cannot_reach_a_run(on: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     duration = 25.0  # long enough that the attempts meet the run under way
+    key = new_run_key()
+    # The run takes its key from the environment (inherited, not argv), so that this
+    # test can also be the user's own tool with the run's credentials: admitted.
+    monkeypatch.setenv("DECTRIG_RUN_KEY", key.hex())
     run = Run(["batch-reactor", "--no-viz", "--json", "--duration", str(duration)], access=on)
     attempts: list[Attempt] = []
     try:
         procs = run.wait_processes(ROLES4)
         run_id, router = run.run_id(), run.router_endpoint()
         plant = listener_of(procs["plant"])  # the plant's own listener (direct links)
-        wrong = credentials(run_id, new_run_key())
+        wrong, right = credentials(run_id, new_run_key()), credentials(run_id, key)
         plans = [
             ("client on the router", "client", router, {}),
             ("peer on the router", "peer", router, {}),
@@ -149,12 +155,12 @@ def test_foreign_sessions_cannot_reach_a_run(on: bool) -> None:
             ("client on the plant's listener", "client", plant, {}),
             ("peer on the plant's listener", "peer", plant, {}),
             ("client on the plant's listener, wrong password", "client", plant, wrong),
+            ("client on the router, the run's credentials", "client", router, right),
         ]
         results: dict[str, Attempt] = {}
         threads = [
-            threading.Thread(
-                target=lambda p=p: results.__setitem__(p[0], attack(*p[:3], run_id, p[3]))
-            )
+            threading.Thread(target=lambda p=p: results.__setitem__(
+                p[0], attack(*p[:3], run_id, p[3], meddle=p[3] is not right)))
             for p in plans
         ]
         for t in threads:
@@ -173,11 +179,14 @@ def test_foreign_sessions_cannot_reach_a_run(on: bool) -> None:
               f"{a.error}", end="")
     assert len(attempts) == len(plans)
     assert still_running, "the run was over before the attempts ended: make it longer"
+    granted = attempts[-1]
     if on:
-        for a in attempts:
+        for a in attempts[:-1]:
             assert not a.opened and "Unable to connect" in a.error, a
         # nothing foreign reached any process: not even junk to refuse
         assert not any(summary["malformed"].values()), summary["malformed"]
+        # while the run's own credentials (from its key) get in and read the run
+        assert granted.opened and granted.heard and granted.alive, granted
     else:
         # control: the same sessions get in, read the run and see its roles (those with
         # credentials excepted: zenoh refuses credentials where none are asked for)...
