@@ -12,6 +12,9 @@ run with ``--no-access``, shows the same sessions reading the run and reaching i
 Then a run started by hand (``dectrig router --run-id``, the roles, ``dectrig
 supervise``) with a sensor missing: a foreign token on that sensor's ``alive/`` key
 makes the supervisor count it as present without access control, and not with it.
+
+Also: with access control on, every pair of a run's processes still has its direct
+link; and ``dectrig run --listen tls/127.0.0.1:0`` with a lab certificate.
 """
 
 from __future__ import annotations
