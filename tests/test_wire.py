@@ -1,9 +1,15 @@
-"""A run tapped with plain zenoh-python, using no project code (docs/wire.md): a foreign
-subscriber on the run's router sees every sensor transmission, and can read them."""
+"""A run tapped with plain zenoh-python, using no project code (docs/wire.md): a
+subscriber of the user's own on the run's router sees every sensor transmission, and can
+read them. The run's router admits only holders of the run key (access control, on by
+default): the user chooses the key (DECTRIG_RUN_KEY) and the tap derives its zenoh
+password from it as docs/wire.md says, with the standard library."""
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
+import os
 import re
 import secrets
 import subprocess
@@ -27,13 +33,23 @@ def sender_and_key(payload: bytes) -> tuple[str, str]:
     return payload[12 : 12 + ls].decode(), payload[12 + ls : 12 + ls + lk].decode()
 
 
-def client(endpoint: str, run_id: str) -> zenoh.Session:
+def credentials(key: bytes, run_id: str) -> tuple[str, str]:
+    """The run's zenoh user and password, by docs/wire.md alone."""
+    user = f"dectrig-{run_id}"
+    msg = b"dectrig-net/zenoh-usrpwd/v1\x00" + run_id.encode() + b"\x00" + user.encode()
+    return user, hmac.new(key, msg, hashlib.sha256).hexdigest()
+
+
+def client(endpoint: str, run_id: str, key: bytes) -> zenoh.Session:
+    user, password = credentials(key, run_id)
     cfg = zenoh.Config()
     for k, v in {
         "mode": "client",
         "scouting/multicast/enabled": False,
         "connect/endpoints": [endpoint],
         "namespace": f"dectrig/{run_id}",
+        "transport/auth/usrpwd/user": user,
+        "transport/auth/usrpwd/password": password,
     }.items():
         cfg.insert_json5(k, json.dumps(v))
     return zenoh.open(cfg)
@@ -42,10 +58,12 @@ def client(endpoint: str, run_id: str) -> zenoh.Session:
 @pytest.mark.timeout(180)
 def test_a_plain_zenoh_subscriber_sees_every_transmission_of_a_real_time_run() -> None:
     run_id = f"tap-{secrets.token_hex(3)}"
+    key = secrets.token_bytes(32)
     proc = subprocess.Popen(
         [sys.executable, "-m", "dectrig_net", "run", "batch-reactor", "--clock", "realtime",
          "--duration", "3", "--no-viz", "--json", "--run-id", run_id],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "DECTRIG_RUN_KEY": key.hex()},  # the environment, never argv
     )
     seen: list[tuple[str, str, Any]] = []
     lock = threading.Lock()
@@ -71,7 +89,7 @@ def test_a_plain_zenoh_subscriber_sees_every_transmission_of_a_real_time_run() -
             if m and run_id in line:
                 endpoint = m.group(1)
         assert endpoint is not None, "".join(lines)
-        session = client(endpoint, run_id)
+        session = client(endpoint, run_id, key)
         sub = session.declare_subscriber("net/controller", on_sample)
         out, err = proc.communicate(timeout=120)
         assert proc.returncode == 0, err
