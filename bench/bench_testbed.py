@@ -166,7 +166,9 @@ def free_port() -> int:
 def bus_pong(endpoint: str, count: int) -> None:
     from dectrig_net.transport import Bus
 
-    bus = Bus(endpoint, "bench", name="pong", key=BENCH_KEY, direct=True)
+    # access={}: the raw router asks for no credentials (user/password costs nothing per
+    # message; bench_security.py measures a whole run with and without it)
+    bus = Bus(endpoint, "bench", name="pong", key=BENCH_KEY, direct=True, access={})
     try:
         bus.declare(PONG_KEY)
         n = [0]
@@ -197,7 +199,7 @@ def bus_one_way(pings: int) -> dict[str, float]:
     try:
         time.sleep(0.5)
         far = subprocess.Popen([*here, "--bus-pong", endpoint, str(pings + WARMUP)])
-        bus = Bus(endpoint, "bench", name="ping", key=BENCH_KEY, direct=True)
+        bus = Bus(endpoint, "bench", name="ping", key=BENCH_KEY, direct=True, access={})
         got = threading.Event()
         at = [0.0]
 
@@ -272,6 +274,7 @@ def main() -> None:
     # the same run without proposals or grants passed on by sensors (what --on-fault
     # continue must do without): the protocol's own gain, side by side
     plain, _ = networked("--duration", str(args.duration), "--on-fault", "continue")
+    open_run, _ = networked("--duration", str(args.duration), "--no-access")
     after = latencies(args.pings)
     L = {k: 0.5 * (before[k]["p50"] + after[k]["p50"]) for k in before}
     # L_peer: the better of zenoh's two ways to send, whichever the Bus uses
@@ -348,6 +351,10 @@ def main() -> None:
                 f"  transport {name:<26} mean {1e3 * link['transport_mean']:6.3f} ms"
                 f"   max {1e3 * link['transport_max']:6.3f} ms"
             )
+    # added last, so that the lines above keep their places
+    owall = float(open_run["wall_time"])
+    print(f"\nvirtual time as above with --no-access: wall {owall:.2f} s "
+          f"(the run with access control takes {wall / owall:.2f} x that)")
 
 
 if __name__ == "__main__":
