@@ -64,8 +64,8 @@ def one_run(variant: str, duration: float) -> dict[str, Any]:
     """In this (fresh) process: one launcher run of the variant."""
     from dectrig_net import transport
     from dectrig_net.launcher import Launch
-    from dectrig_net.roles import prepare
     from dectrig_net.scenario import load_scenario
+    from dectrig_net.setup import prepare
 
     if variant == "no-access":
         os.environ["DECTRIG_ACCESS"] = "off"

@@ -41,6 +41,8 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+from dectrig_net.certs import CertError, host_files
+
 Entries = dict[str, Any]
 
 # Every message kind zenoh's ACL knows; a role of the run may do all of them in its
@@ -252,8 +254,6 @@ def tls_host(environ: Mapping[str, str] | None = None) -> tuple[str, Path]:
             f"tls/ endpoints need this host's certificate: set {CERTS_ENV} to its "
             f"certificate directory and {HOST_ENV} to its name (see `dectrig certs`)"
         )
-    from dectrig_net.certs import CertError, host_files
-
     try:
         files = host_files(directory, name)
     except CertError as exc:
@@ -265,8 +265,6 @@ def tls_host(environ: Mapping[str, str] | None = None) -> tuple[str, Path]:
 
 
 def _tls_files(environ: Mapping[str, str] | None) -> tuple[str, Any]:
-    from dectrig_net.certs import host_files
-
     name, directory = tls_host(environ)
     return name, host_files(directory, name)
 
