@@ -44,6 +44,15 @@ from dectrig_net.stats import DelayHistogram
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
 from dectrig_net.wire import DONE_KEY, done_to_wire, envelope_to_wire, grant_key, net_key
 
+# What a role hears on ctl/: the supervisor's messages. The roles' own ctl/ready and
+# ctl/halt are for the supervisor only. Subscribed to ``ctl/*``, every role received every
+# other role's ready answer to every prepare round: at 66 processes 462 of them per role
+# in the first second, each sealed and checked in Python, while the roles publish from
+# their callbacks under BLOCK congestion control. A role's callback queue (zenoh-python
+# delivers to a bounded FIFO read by one Python thread) filled, zenoh parked its reader,
+# the router's queue to it filled and blocked the router's reader of the next role: the
+# whole run stalled at t = 0 ("no message from the supervisor for 30 s").
+SUPERVISOR_CONTROL = ("ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort")
 OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
 
@@ -102,7 +111,11 @@ class RoleNode:
             bus.declare(key)
         bus.subscribe(net_key(name), self._on_net)
         bus.subscribe(grant_key(name), self._on_grant)
-        bus.subscribe("ctl/*", self._on_control)
+        # Only the supervisor's control keys, not ctl/*: that would also bring every other
+        # role's ctl/ready (and ctl/halt), n^2 messages per prepare round; at 64 sensors
+        # they filled the callback queues and stalled the run (see SUPERVISOR_CONTROL).
+        for key in SUPERVISOR_CONTROL:
+            bus.subscribe(key, self._on_control)
         # The supervisor's token going away (killed launcher, lost router) ends the role.
         bus.watch_liveliness(f"alive/{SUPERVISOR}", self._on_presence)
         bus.token(f"alive/{name}")
@@ -155,8 +168,6 @@ class RoleNode:
 
     def _on_control(self, msg: Inbound) -> None:
         kind = msg.key.rsplit("/", 1)[-1]
-        if kind in ("ready", "halt"):
-            return  # the other roles answering the supervisor
         with self.lock:
             self.activity = time.monotonic()
             o = self.admission.control(msg.sender, msg.body)
