@@ -59,6 +59,15 @@ def role_wait(processes: int) -> float:
     return chosen if chosen is not None else 15.0 + 1.0 * processes
 
 
+def start_timeout(processes: int) -> float:
+    """How long a role (or the logger) waits for the supervisor's start: at least as long
+    as the supervisor may itself wait before starting, which is up to twice the role wait
+    for the roles to come up and as long again for them to connect (Supervisor.prepare).
+    A fixed 60 s was shorter than that at 64 sensors (role wait 15 + 67 s): on a loaded
+    machine the first roles up gave up while the last were still starting."""
+    return max(START_TIMEOUT, 4.0 * role_wait(processes) + 10.0)
+
+
 def role_list(names: list[str]) -> str:
     """``sensor/3-5, sensor/9, plant``: many sensors in ranges, so that a message about
     64 of them stays one readable line."""

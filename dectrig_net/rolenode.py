@@ -26,9 +26,9 @@ from dectrig_net.console import say
 from dectrig_net.engine import runner_report
 from dectrig_net.faults import (
     DEFAULT_LEASE,
-    START_TIMEOUT,
     RunAborted,
     install_signal_handlers,
+    start_timeout,
     step_timeout,
 )
 from dectrig_net.protocol import Envelope, Grant, Out, passed_on
@@ -373,12 +373,13 @@ class RoleNode:
 
     # -- main thread ---------------------------------------------------------------
     def serve(self) -> None:
-        deadline = time.monotonic() + START_TIMEOUT
+        wait_start = start_timeout(self.setup.n + 3)  # the roles and a logger
+        deadline = time.monotonic() + wait_start
         with self.lock:
             while self.start is None and not self.done.is_set():
                 if time.monotonic() > deadline:
                     raise RunAborted(
-                        f"{self.name}: no start from the supervisor within {START_TIMEOUT:.0f} s"
+                        f"{self.name}: no start from the supervisor within {wait_start:.0f} s"
                     )
                 self.lock.wait(0.1)
             if self.failure is None and self.start is not None:

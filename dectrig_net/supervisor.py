@@ -328,6 +328,9 @@ class Supervisor:
         timeout = step_timeout(self.lease)
         last_progress = 0.0
         with self.lock:
+            # The timeout counts from the first grant, not from construction: waiting for
+            # 66 roles to come up took longer than it, and the run failed at superstep 1.
+            self.progress_at = time.monotonic()
             self._advance()
         while not self.over.is_set():
             msg = self.bus.get(0.1)

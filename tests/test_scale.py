@@ -222,3 +222,57 @@ def test_run_the_machine_cannot_host_is_refused_before_the_start() -> None:
 def test_bad_role_wait_is_refused() -> None:
     proc = dectrig("run", "oscillators", "--role-wait", "0", "--no-viz")
     assert proc.returncode == 2 and proc.stderr.startswith("error: --role-wait")
+
+
+class _QuietBus:
+    """Just enough of a Bus for the supervisor's main loop: nothing ever arrives, and the
+    first look at the queue ends the run (``over``), as if every answer had come."""
+
+    refused = 0
+
+    def __init__(self) -> None:
+        self.sup: Any = None
+        self.published: list[str] = []
+
+    def declare(self, key: str) -> None: ...
+    def subscribe(self, key: str, handler: Any = None, limit: Any = None) -> None: ...
+    def watch_liveliness(self, key: str, handler: Any = None) -> None: ...
+
+    def publish(self, key: str, obj: Any) -> None:
+        self.published.append(key)
+
+    def router_present(self) -> bool:
+        return True
+
+    def get(self, timeout: float) -> None:
+        self.sup.over.set()
+
+
+def test_the_superstep_timeout_counts_from_the_first_grant_not_from_start_up() -> None:
+    """A start-up longer than the superstep timeout (66 roles on a loaded machine) must
+    not fail the first superstep: the supervisor was built long before it granted it."""
+    from dectrig_net.faults import step_timeout
+    from dectrig_net.protocol import Coordinator
+    from dectrig_net.supervisor import Supervisor
+
+    bus = _QuietBus()
+    setup = prepare(oscillators(2, "run.duration=0.01"))
+    sup = Supervisor(setup, bus, lease=1.0)  # type: ignore[arg-type]
+    bus.sup = sup
+    sup.progress_at -= step_timeout(1.0) + 1.0  # the wait for roles and prepare took long
+    sup.coord = Coordinator(sup.names, setup.duration)
+    sup._drive()  # raised "no answer to superstep 1 ... within 5 s" before
+    assert bus.published.count("clock/grant/plant") == 1  # superstep 1 was granted
+
+
+def test_roles_wait_for_the_start_as_long_as_the_supervisor_may_wait(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from dectrig_net.faults import ROLE_WAIT_ENV, START_TIMEOUT, role_wait, start_timeout
+
+    monkeypatch.delenv(ROLE_WAIT_ENV, raising=False)
+    # up to twice the role wait to come up, as long again to connect
+    for processes in (5, 67):
+        assert start_timeout(processes) > 4 * role_wait(processes) >= START_TIMEOUT
+    monkeypatch.setenv(ROLE_WAIT_ENV, "300")  # --role-wait reaches the roles too
+    assert start_timeout(67) > 4 * 300

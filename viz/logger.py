@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dectrig_net.console import say
-from dectrig_net.faults import install_signal_handlers
+from dectrig_net.faults import install_signal_handlers, start_timeout
 from dectrig_net.roles import Setup, role_names
 from dectrig_net.timings import mark
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
@@ -106,12 +106,14 @@ class LoggerNode:
     def serve(self) -> int:
         """Record until the run is complete (0) or ends otherwise (1); always finalise."""
         t0 = time.monotonic()
+        # as long as the supervisor may wait for everyone to come up (faults.start_timeout)
+        wait_start = max(START_TIMEOUT, start_timeout(self.setup.n + 3))
         last_msg = last_flush = last_cdf = t0
         finish_at: float | None = None
         while True:
             now = time.monotonic()
-            if not self.started and now - t0 > START_TIMEOUT:
-                return self.finalise(f"no start from the supervisor within {START_TIMEOUT:.0f} s")
+            if not self.started and now - t0 > wait_start:
+                return self.finalise(f"no start from the supervisor within {wait_start:.0f} s")
             if self.started and now - last_msg > IDLE_TIMEOUT:
                 return self.finalise(f"nothing received for {IDLE_TIMEOUT:.0f} s")
             if finish_at is not None and now - finish_at > COMPLETE_WAIT:
