@@ -19,6 +19,7 @@ per transmission like n), so that each size costs tens of seconds, not hours.
 
     .venv/bin/python bench/bench_scale.py [--sizes 4,8,16,32,64] [--skip-run-above N]
     .venv/bin/python bench/bench_scale.py --starts 10   # ten 32-sensor runs in a row
+    .venv/bin/python bench/bench_scale.py --starts 5 --sensors 64 --duration 0.15
 """
 
 from __future__ import annotations
@@ -147,31 +148,49 @@ def run_row(n: int, tmp: Path) -> dict[str, Any]:
     }
 
 
-def starts(k: int, n: int = 32) -> None:
-    """``k`` short virtual-time runs at ``n`` sensors in a row: do they all start?"""
+def starts(k: int, n: int = 32, duration: float = 0.02) -> None:
+    """``k`` short virtual-time runs at ``n`` sensors in a row: do they all start and
+    complete, and is each one bit for bit the ``simulate`` of the same scenario?"""
+    scn = apply_overrides(load_scenario("oscillators"), [f"system.count={n // 2}"])
+    ref = simulate(prepare(scn, duration=duration))
     cmd = [sys.executable, "-m", "dectrig_net", "run", "oscillators", "--set",
-           f"system.count={n // 2}", "--duration", "0.02", "--no-viz", "--json", "--quiet"]
-    ok, walls = 0, []
+           f"system.count={n // 2}", "--duration", repr(duration), "--no-viz", "--json",
+           "--quiet"]
+    ok, same, walls = 0, 0, []
     for i in range(k):
         t0 = time.monotonic()
-        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
         walls.append(time.monotonic() - t0)
         ok += proc.returncode == 0
         if proc.returncode != 0:
             print(f"  run {i + 1}: failed: {proc.stderr.strip().splitlines()[-1][:300]}")
-    print(f"{n} sensors, {k} runs in a row: {ok} completed; wall per run (start-up, 0.02 "
-          f"plant s, teardown) median {statistics.median(walls):.1f} s, max {max(walls):.1f} s")
+            continue
+        got = json.loads(proc.stdout)
+        equal = ([e["times"] for e in got["sensors"]] == [e["times"] for e in ref["sensors"]]
+                 and got["V_end"] == ref["V_end"])
+        same += equal
+        print(f"  run {i + 1}: {walls[-1]:.1f} s, {'bit-identical to' if equal else 'DIFFERS from'}"
+              f" simulate, load {os.getloadavg()[0]:.1f}", flush=True)
+    tx = sum(e["transmissions"] for e in ref["sensors"])
+    print(f"{n} sensors, {k} runs in a row of {duration} plant s ({tx} transmissions): {ok} "
+          f"completed, {same} bit-identical to simulate; wall per run (start-up, run, "
+          f"teardown) median {statistics.median(walls):.1f} s, max {max(walls):.1f} s")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", default="4,8,16,32,64")
     ap.add_argument("--skip-run-above", type=int, default=64)
-    ap.add_argument("--starts", type=int, default=0, help="only: this many 32-sensor runs")
+    ap.add_argument("--starts", type=int, default=0, help="only: this many runs in a row")
+    ap.add_argument("--sensors", type=int, default=32, help="with --starts: sensors (even)")
+    ap.add_argument("--duration", type=float, default=0.02, help="with --starts: plant s")
     args = ap.parse_args()
     if args.starts:
+        if not (2 <= args.sensors <= 64 and args.sensors % 2 == 0):
+            raise SystemExit(f"error: --sensors: expected an even number in [2, 64], got "
+                             f"{args.sensors}")
         print(f"load average at the start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-        starts(args.starts)
+        starts(args.starts, args.sensors, args.duration)
         return
     sizes = [int(s) for s in args.sizes.split(",")]
     for n in sizes:

@@ -9,6 +9,7 @@ coordination), with generous timeouts because start-up alone takes many seconds.
 from __future__ import annotations
 
 import json
+import os
 from typing import Any
 
 import numpy as np
@@ -146,6 +147,52 @@ def test_virtual_run_at_32_sensors_equals_simulate_and_leaves_nothing() -> None:
     assert [e["times"] for e in got["sensors"]] == [e["times"] for e in ref["sensors"]]
     assert len(set(kids)) == SCALE_PROCS
     assert_nothing_left(list(kids), run_id_of(kids), timeout=15.0)
+
+
+def _virtual_run_equals_simulate(count: int, duration: float) -> dict[str, Any]:
+    """One virtual-time ``dectrig run`` of the family: bit for bit ``simulate``, every
+    role its own process, and nothing of the run left afterwards."""
+    procs = 2 * count + 3  # router, plant, controller, the sensors
+    launcher = start_launcher("oscillators", "--set", f"system.count={count}",
+                              "--duration", repr(duration))
+    try:
+        kids = wait_for_children(launcher.pid, procs, timeout=300.0)
+        out, err = launcher.communicate(timeout=800)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, err
+    got = json.loads(out)
+    ref = simulate(prepare(oscillators(count), duration=duration))
+    assert len(got["sensors"]) == 2 * count
+    assert_same_run(got, ref, tol=INSTANT_TOL)
+    assert [e["times"] for e in got["sensors"]] == [e["times"] for e in ref["sensors"]]
+    assert got["V_end"] == ref["V_end"]
+    assert len(set(kids)) == procs
+    assert_nothing_left(list(kids), run_id_of(kids), timeout=15.0)
+    return got
+
+
+@pytest.mark.timeout(900)
+def test_virtual_run_at_64_sensors_equals_simulate_and_leaves_nothing() -> None:
+    """Point 5: 67 processes through the router (above 32 sensors there is no direct
+    mesh). A short run: the stall this guards against (every role's ready answer fanned
+    out to every role) happened at t = 0, before the first transmission."""
+    got = _virtual_run_equals_simulate(32, 0.03)
+    assert sum(e["transmissions"] for e in got["sensors"]) > 64
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("DECTRIG_SLOW") != "1",
+                    reason="slow (three 64-sensor runs, minutes): set DECTRIG_SLOW=1")
+@pytest.mark.timeout(3000)
+def test_64_sensors_three_runs_in_a_row_each_equal_simulate() -> None:
+    """Point 5, reliably: three 64-sensor runs of 0.15 plant s (about 1900 transmissions
+    each) in a row, each bit for bit ``simulate``. Not timed: only completion and equality
+    count (bench/bench_scale.py --starts K --sensors 64 reports the times)."""
+    for _ in range(3):
+        _virtual_run_equals_simulate(32, 0.15)
 
 
 @pytest.mark.timeout(600)
