@@ -507,9 +507,12 @@ def run_across_hosts(
     speed: float = 1.0,
     duration: float | None = None,
     timeout: float = 120.0,
+    sensor_hosts: Sequence[str] = ("sensors",),
 ) -> dict[str, Any]:
     """A run with the router and the supervisor in the router host, the controller,
     the plant and every sensor in their own hosts; the summary supervise prints.
+    ``sensor_hosts``: the sensors are split over these hosts in consecutive blocks of
+    indices (1..n/2 on the first of two, and so on).
 
     Every role is started with its per-role command, ``--connect`` to the router
     host's explicit endpoint and the shared ``--run-id``, as a user would on real
@@ -531,9 +534,11 @@ def run_across_hosts(
         if line is None or not line.startswith("tcp/"):
             raise NetnsError(f"the router did not start: {router.errors()[-2000:]}")
         roles = [("controller", "controller", ["controller"]), ("plant", "plant", ["plant"])]
+        n = sensor_count(scenario)
         roles += [
-            ("sensors", f"sensor-{i}", ["sensor", "--index", str(i)])
-            for i in range(1, sensor_count(scenario) + 1)
+            (sensor_hosts[(i - 1) * len(sensor_hosts) // n], f"sensor-{i}",
+             ["sensor", "--index", str(i)])
+            for i in range(1, n + 1)
         ]
         for host, name, cmd in roles:
             started.append(topo.start(host, name, dectrig(cmd[0], *common, *cmd[1:])))

@@ -20,7 +20,7 @@ from typing import Any
 import netns
 import numpy as np
 import pytest
-from conftest import assert_same_run, dectrig_json
+from conftest import assert_same_run, dectrig, dectrig_json
 
 # Run == simulate is established on one host with this tolerance on instants.
 INSTANT_TOL = 1e-9
@@ -164,3 +164,40 @@ def test_rate_limit_and_drops_on_the_sensors_link_raise_transport_latency() -> N
     # behind it wait. Only the mean is compared: the worst case of a free run on
     # a loaded 2-core machine (scheduling) can reach that of a limited one.
     assert mean_after > mean_before, (before, after)
+
+
+# Issue 11, "Across hosts": 16 sensors of the scalable family, split over two sensor hosts
+# (sensors 1-8 and 9-16), every role its own process behind the one router. The per-role
+# commands take a scenario file, so the resolved family (``dectrig show``) is written to one,
+# as a user would copy it to every host. 1 plant second: about 400 transmissions, every
+# sensor at least a few.
+SCALE_HOSTS = ("controller", "plant", "sensorsa", "sensorsb")
+SCALE_DURATION = 1.0
+
+
+@pytest.mark.timeout(400)
+def test_sixteen_sensors_over_two_sensor_hosts_is_the_single_host_result(tmp_path: Path) -> None:
+    from dectrig_net.engine import simulate
+    from dectrig_net.roles import prepare
+    from dectrig_net.scenario import load_scenario
+
+    scenario = tmp_path / "oscillators-16.toml"
+    scenario.write_text(dectrig("show", "oscillators", "--set", "system.count=8",
+                                check=True).stdout)
+    ref = simulate(prepare(load_scenario(str(scenario)), duration=SCALE_DURATION))
+    assert len(ref["sensors"]) == 16 and all(e["transmissions"] > 0 for e in ref["sensors"])
+    rid = run_id()
+    RUN_IDS.append(rid)
+    with netns.Topology(hosts=SCALE_HOSTS) as topo:
+        got = netns.run_across_hosts(topo, str(scenario), run_id=rid, clock="virtual",
+                                     duration=SCALE_DURATION, timeout=300.0,
+                                     sensor_hosts=("sensorsa", "sensorsb"))
+        # each sensor host held its half: the sensor ran in that host's namespace
+        placed = {p.name: list(p.popen.args)[3] for p in topo.procs}  # ip netns exec NS ...
+        for i in range(1, 17):
+            assert placed[f"sensor-{i}"] == topo["sensorsa" if i <= 8 else "sensorsb"].netns
+    print(f"\nvirtual, 16 sensors over two sensor hosts: wall {got['wall_time']:.1f} s, "
+          f"{sum(e['transmissions'] for e in got['sensors'])} transmissions")
+    assert got["clock"] == "virtual" and got["stopped"] is None
+    assert_same_run(got, ref, tol=INSTANT_TOL)
+    assert [e["times"] for e in got["sensors"]] == [e["times"] for e in ref["sensors"]]
