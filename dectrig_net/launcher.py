@@ -305,10 +305,12 @@ def start_router(group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE)
 
 
 # Direct links make every process a zenoh peer connected to every other one: n^2 / 2
-# TCP connections opened at once. At 64 sensors (68 processes, ~2300 connections) on a
-# loaded 2-core machine some of them never came up and messages over them were lost
-# (a superstep granted to 25 roles never answered); through the router it is 68. Above
-# this many sensors, a run goes through the router (two hops, but it starts and runs).
+# TCP connections opened at once, about 2300 at 64 sensors, against 68 through the
+# router. 64-sensor runs used to hang either way (a superstep granted to 25 roles never
+# answered); the cause was the roles' ctl/ready fanned out to every role (see
+# rolenode.SUPERVISOR_CONTROL), and since its fix 64-sensor runs complete both ways (two
+# direct runs tried). Above this many sensors a run still goes through the router: two
+# hops, but a fraction of the connections to open and keep alive.
 DIRECT_MAX_SENSORS = 32
 
 
