@@ -1,7 +1,8 @@
 """Can this machine host a run of P processes? Checked before anything starts.
 
-A run at 64 sensors is 68 processes, each a zenoh peer connected to every other one
-(``--direct``): open files, the per-user task limit and memory all grow with P, and
+A run at 64 sensors is 68 processes, all connected to the router (and, up to 16 sensors,
+to each other, ``--direct``): open files, the per-user task limit and memory all grow with
+P (the estimates below assume the mesh, an upper bound), and
 hitting any of them mid-start crashes a role with an obscure error. The per-process
 figures are measured on this project's runs (bench/bench_scale.py) with a margin:
 
