@@ -310,12 +310,8 @@ def start_router(group: ProcessGroup, listen: str, lease: float = DEFAULT_LEASE)
 # answered); the cause was the roles' ctl/ready fanned out to every role (see
 # rolenode.SUPERVISOR_CONTROL), and since its fix 64-sensor runs complete both ways (two
 # direct runs tried). Above this many sensors a run still goes through the router: two
-# hops, but a fraction of the connections to open and keep alive. At 32 sensors the mesh
-# bought no speed (virtual time, four runs each way alternated: median 18 ms per
-# transmission both ways, under load) and cost memory and start-up: a role's PSS 16 MB
-# against 8.6 (each peer link has its own zenoh buffers), 660 MB for the run against
-# 420, start-up 3.6-7.9 s against 2.0-4.4 s (bench/bench_scale.py, DECTRIG_DIRECT=1/0).
-DIRECT_MAX_SENSORS = 16
+# hops, but a fraction of the connections to open and keep alive.
+DIRECT_MAX_SENSORS = 32
 
 
 def direct_links(sensors: int) -> bool:
