@@ -1,6 +1,6 @@
 """Can this machine host a run of P processes? Checked before anything starts.
 
-A run at 64 sensors is 68 processes, all connected to the router (and, up to 16 sensors,
+A run at 64 sensors is 68 processes, all connected to the router (and, up to 32 sensors,
 to each other, ``--direct``): open files, the per-user task limit and memory all grow with
 P (the estimates below assume the mesh, an upper bound), and
 hitting any of them mid-start crashes a role with an obscure error. The per-process
