@@ -97,6 +97,7 @@ class RoleNode:
         self.failure: str | None = None
         self.t_end: float | None = None  # the supervisor's finish
         self.done = threading.Event()  # finished or failed
+        self.supervisor_left = threading.Event()  # its token is gone (see run_role)
         self.activity = time.monotonic()
         # virtual time: messages not yet handed to the runner, with the superstep they
         # were sent in; and grants not yet acted on, by step
@@ -205,6 +206,7 @@ class RoleNode:
 
     def _on_presence(self, msg: Inbound) -> None:
         if str(msg.body).startswith("DELETE"):
+            self.supervisor_left.set()
             with self.lock:
                 if self.t_end is None:  # after the finish, leaving is the normal end
                     self._fail("the supervisor is gone (launcher stopped or router lost)")
@@ -418,8 +420,14 @@ def run_role(
         say(f"dectrig {name}: {exc}")
         return 1
     try:
-        RoleNode(setup, name, bus, lease=lease).serve()
-        time.sleep(0.05)  # let the last publications leave before closing
+        node = RoleNode(setup, name, bus, lease=lease)
+        node.serve()
+        # Leave only once the supervisor has: it goes when it holds every report. Closing
+        # at once (after a fixed 0.05 s) could drop our report still queued on the link:
+        # through the router it waits behind everything else we sent, and a real-time
+        # plant at 32 sensors lost it 2 runs in 4 ("exited without its final report").
+        # Bounded by the supervisor's own wait for reports.
+        node.supervisor_left.wait(step_timeout(lease))
         return 0
     except RunAborted as exc:
         say(f"dectrig {name}: {exc}")
