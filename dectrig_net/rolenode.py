@@ -28,9 +28,9 @@ from dectrig_net.coordination import Coordination
 from dectrig_net.engine import runner_report
 from dectrig_net.faults import (
     DEFAULT_LEASE,
-    START_TIMEOUT,
     RunAborted,
     install_signal_handlers,
+    start_timeout,
     step_timeout,
 )
 from dectrig_net.protocol import Envelope, Grant, Out, passed_on
@@ -54,6 +54,15 @@ from dectrig_net.wire import (
     relay_to_wire,
 )
 
+# What a role hears on ctl/: the supervisor's messages. The roles' own ctl/ready and
+# ctl/halt are for the supervisor only. Subscribed to ``ctl/*``, every role received every
+# other role's ready answer to every prepare round: at 66 processes 462 of them per role
+# in the first second, each sealed and checked in Python, while the roles publish from
+# their callbacks under BLOCK congestion control. A role's callback queue (zenoh-python
+# delivers to a bounded FIFO read by one Python thread) filled, zenoh parked its reader,
+# the router's queue to it filled and blocked the router's reader of the next role: the
+# whole run stalled at t = 0 ("no message from the supervisor for 30 s").
+SUPERVISOR_CONTROL = ("ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort")
 OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
 
@@ -91,6 +100,7 @@ class RoleNode:
         self.failure: str | None = None
         self.t_end: float | None = None  # the supervisor's finish
         self.done = threading.Event()  # finished or failed
+        self.supervisor_left = threading.Event()  # its token is gone (see run_role)
         self.activity = time.monotonic()
         # virtual time: messages not yet handed to the runner, with the superstep they
         # were sent in; and grants not yet acted on, by step
@@ -123,7 +133,11 @@ class RoleNode:
             bus.subscribe(DROP_KEY, self._on_drop)
         else:
             bus.subscribe(grant_key(name), self._on_grant)
-        bus.subscribe("ctl/*", self._on_control)
+        # Only the supervisor's control keys, not ctl/*: that would also bring every other
+        # role's ctl/ready (and ctl/halt), n^2 messages per prepare round; at 64 sensors
+        # they filled the callback queues and stalled the run (see SUPERVISOR_CONTROL).
+        for key in SUPERVISOR_CONTROL:
+            bus.subscribe(key, self._on_control)
         # The supervisor's token going away (killed launcher, lost router) ends the role.
         bus.watch_liveliness(f"alive/{SUPERVISOR}", self._on_presence)
         bus.token(f"alive/{name}")
@@ -236,8 +250,6 @@ class RoleNode:
 
     def _on_control(self, msg: Inbound) -> None:
         kind = msg.key.rsplit("/", 1)[-1]
-        if kind in ("ready", "halt"):
-            return  # the other roles answering the supervisor
         with self.lock:
             self.activity = time.monotonic()
             o = self.admission.control(msg.sender, msg.body)
@@ -284,6 +296,7 @@ class RoleNode:
 
     def _on_presence(self, msg: Inbound) -> None:
         if str(msg.body).startswith("DELETE"):
+            self.supervisor_left.set()
             with self.lock:
                 if self.t_end is None:  # after the finish, leaving is the normal end
                     self._fail("the supervisor is gone (launcher stopped or router lost)")
@@ -492,12 +505,13 @@ class RoleNode:
 
     # -- main thread ---------------------------------------------------------------
     def serve(self) -> None:
-        deadline = time.monotonic() + START_TIMEOUT
+        wait_start = start_timeout(self.setup.n + 3)  # the roles and a logger
+        deadline = time.monotonic() + wait_start
         with self.lock:
             while self.start is None and not self.done.is_set():
                 if time.monotonic() > deadline:
                     raise RunAborted(
-                        f"{self.name}: no start from the supervisor within {START_TIMEOUT:.0f} s"
+                        f"{self.name}: no start from the supervisor within {wait_start:.0f} s"
                     )
                 self.lock.wait(0.1)
             if self.failure is None and self.start is not None:
@@ -539,8 +553,14 @@ def run_role(
         say(f"dectrig {name}: {exc}")
         return 1
     try:
-        RoleNode(setup, name, bus, lease=lease).serve()
-        time.sleep(0.05)  # let the last publications leave before closing
+        node = RoleNode(setup, name, bus, lease=lease)
+        node.serve()
+        # Leave only once the supervisor has: it goes when it holds every report. Closing
+        # at once (after a fixed 0.05 s) could drop our report still queued on the link:
+        # through the router it waits behind everything else we sent, and a real-time
+        # plant at 32 sensors lost it 2 runs in 4 ("exited without its final report").
+        # Bounded by the supervisor's own wait for reports.
+        node.supervisor_left.wait(step_timeout(lease))
         return 0
     except RunAborted as exc:
         say(f"dectrig {name}: {exc}")

@@ -282,6 +282,8 @@ class Supervisor:
         progress, until its result (``clock/over``)."""
         timeout = step_timeout(self.lease)
         last_progress = 0.0
+        # The timeout counts from the start, not from construction: waiting for 66 roles
+        # to come up took longer than it, and the run failed at superstep 1.
         step, progress_at = -1, time.monotonic()
         while self.clock_over is None:
             msg = self.bus.get(0.1)

@@ -9,6 +9,8 @@ coordination), with generous timeouts because start-up alone takes many seconds.
 from __future__ import annotations
 
 import json
+import os
+import time
 from typing import Any
 
 import numpy as np
@@ -148,6 +150,52 @@ def test_virtual_run_at_32_sensors_equals_simulate_and_leaves_nothing() -> None:
     assert_nothing_left(list(kids), run_id_of(kids), timeout=15.0)
 
 
+def _virtual_run_equals_simulate(count: int, duration: float) -> dict[str, Any]:
+    """One virtual-time ``dectrig run`` of the family: bit for bit ``simulate``, every
+    role its own process, and nothing of the run left afterwards."""
+    procs = 2 * count + 3  # router, plant, controller, the sensors
+    launcher = start_launcher("oscillators", "--set", f"system.count={count}",
+                              "--duration", repr(duration))
+    try:
+        kids = wait_for_children(launcher.pid, procs, timeout=300.0)
+        out, err = launcher.communicate(timeout=800)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, err
+    got = json.loads(out)
+    ref = simulate(prepare(oscillators(count), duration=duration))
+    assert len(got["sensors"]) == 2 * count
+    assert_same_run(got, ref, tol=INSTANT_TOL)
+    assert [e["times"] for e in got["sensors"]] == [e["times"] for e in ref["sensors"]]
+    assert got["V_end"] == ref["V_end"]
+    assert len(set(kids)) == procs
+    assert_nothing_left(list(kids), run_id_of(kids), timeout=15.0)
+    return got
+
+
+@pytest.mark.timeout(900)
+def test_virtual_run_at_64_sensors_equals_simulate_and_leaves_nothing() -> None:
+    """Point 5: 67 processes through the router (above 32 sensors there is no direct
+    mesh). A short run: the stall this guards against (every role's ready answer fanned
+    out to every role) happened at t = 0, before the first transmission."""
+    got = _virtual_run_equals_simulate(32, 0.03)
+    assert sum(e["transmissions"] for e in got["sensors"]) > 64
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("DECTRIG_SLOW") != "1",
+                    reason="slow (three 64-sensor runs, minutes): set DECTRIG_SLOW=1")
+@pytest.mark.timeout(3000)
+def test_64_sensors_three_runs_in_a_row_each_equal_simulate() -> None:
+    """Point 5, reliably: three 64-sensor runs of 0.15 plant s (about 1900 transmissions
+    each) in a row, each bit for bit ``simulate``. Not timed: only completion and equality
+    count (bench/bench_scale.py --starts K --sensors 64 reports the times)."""
+    for _ in range(3):
+        _virtual_run_equals_simulate(32, 0.15)
+
+
 @pytest.mark.timeout(600)
 def test_realtime_at_32_sensors_at_reduced_speed_keeps_every_dwell_time() -> None:
     got = networked(*SCALE_ARGS, "--clock", "realtime", "--speed", "0.1", timeout=500.0)
@@ -222,3 +270,54 @@ def test_run_the_machine_cannot_host_is_refused_before_the_start() -> None:
 def test_bad_role_wait_is_refused() -> None:
     proc = dectrig("run", "oscillators", "--role-wait", "0", "--no-viz")
     assert proc.returncode == 2 and proc.stderr.startswith("error: --role-wait")
+
+
+class _QuietBus:
+    """Just enough of a Bus for the supervisor's main loop: the first look at the queue
+    brings the clock's result, as if the controller's process had run the whole run."""
+
+    refused = 0
+
+    def declare(self, key: str) -> None: ...
+    def subscribe(self, key: str, handler: Any = None, limit: Any = None) -> None: ...
+    def watch_liveliness(self, key: str, handler: Any = None) -> None: ...
+    def publish(self, key: str, obj: Any) -> None: ...
+
+    def router_present(self) -> bool:
+        return True
+
+    def get(self, timeout: float) -> Any:
+        from dectrig_net.transport import Inbound
+        from dectrig_net.wire import OVER_KEY
+
+        over = {"t_end": 0.01, "halt": None, "rounds": 1, "messages": 0, "steps": {},
+                "failure": None}
+        return Inbound(OVER_KEY, "controller", over, 0.0)
+
+
+def test_the_superstep_timeout_counts_from_the_start_not_from_start_up(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A start-up longer than the superstep timeout (66 roles on a loaded machine) must
+    not fail the first superstep: the supervisor was built long before the run started."""
+    from dectrig_net import supervisor as sv
+    from dectrig_net.faults import step_timeout
+
+    setup = prepare(oscillators(2, "run.duration=0.01"))
+    sup = sv.Supervisor(setup, _QuietBus(), lease=1.0)  # type: ignore[arg-type]
+    late = time.monotonic() + step_timeout(1.0) + 1.0  # the wait for roles took long
+    monkeypatch.setattr(sv.time, "monotonic", lambda: late)
+    assert sup._drive()["rounds"] == 1  # no "no answer to superstep ... within 5 s"
+
+
+def test_roles_wait_for_the_start_as_long_as_the_supervisor_may_wait(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from dectrig_net.faults import ROLE_WAIT_ENV, START_TIMEOUT, role_wait, start_timeout
+
+    monkeypatch.delenv(ROLE_WAIT_ENV, raising=False)
+    # up to twice the role wait to come up, as long again to connect
+    for processes in (5, 67):
+        assert start_timeout(processes) > 4 * role_wait(processes) >= START_TIMEOUT
+    monkeypatch.setenv(ROLE_WAIT_ENV, "300")  # --role-wait reaches the roles too
+    assert start_timeout(67) > 4 * 300
