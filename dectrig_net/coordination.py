@@ -38,6 +38,7 @@ from dectrig_net.protocol import (
     forwarders,
     passed_on,
 )
+from dectrig_net.topology import is_sensor
 
 Send = Callable[[str, Grant | None, dict[str, int] | None, list[tuple[Envelope, int]]], None]
 
@@ -125,7 +126,7 @@ class Coordination:
         for dst, (n, _first) in done.sent.items():
             self.acked[(done.name, dst)] = self.acked.get((done.name, dst), 0) + n
         self.progress_at = time.monotonic()
-        if done.name.startswith("sensor/"):
+        if is_sensor(done.name):
             self.tx[done.name] = done.transmissions
 
     def _advance(self) -> None:

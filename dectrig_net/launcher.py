@@ -42,7 +42,7 @@ from dectrig_net.setup import Setup
 from dectrig_net.supervisor import supervise
 from dectrig_net.timings import ENV as TIMINGS_ENV
 from dectrig_net.timings import mark
-from dectrig_net.topology import role_names
+from dectrig_net.topology import is_sensor, role_names, sensor_index
 from dectrig_net.transport import RUN_KEY_ENV, open_router
 
 ROUTER_START_TIMEOUT = 10.0
@@ -444,10 +444,9 @@ class Launch:
                     else:
                         self.group.start("logger", argv)
                 for name in names:
-                    if name.startswith("sensor/"):
-                        argv = cli_command(
-                            "sensor", *common, "--connect", endpoint, "--index", name.split("/")[1]
-                        )
+                    if is_sensor(name):
+                        argv = cli_command("sensor", *common, "--connect", endpoint,
+                                           "--index", str(sensor_index(name)))
                     else:
                         argv = cli_command(name, *common, "--connect", endpoint)
                     argv += ["--lease", repr(self.lease)]

@@ -27,6 +27,7 @@ from typing import Any, Protocol
 
 from dectrig_net.links import Link
 from dectrig_net.segments import Segment
+from dectrig_net.topology import is_sensor
 
 NETWORK_KINDS = ("segment", "tx", "u", "params")
 
@@ -283,7 +284,7 @@ FORWARDERS = frozenset({"controller", "plant"})
 
 
 def forwarders(names: list[str], sensors_too: bool) -> frozenset[str]:
-    return FORWARDERS | {n for n in names if n.startswith("sensor/")} if sensors_too \
+    return FORWARDERS | {n for n in names if is_sensor(n)} if sensors_too \
         else FORWARDERS
 
 

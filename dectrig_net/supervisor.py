@@ -28,7 +28,7 @@ from dectrig_net.faults import (
 from dectrig_net.protocol import finite
 from dectrig_net.setup import Setup
 from dectrig_net.stats import DelayHistogram
-from dectrig_net.topology import role_names
+from dectrig_net.topology import is_sensor, role_names, sensor_index
 from dectrig_net.transport import Bus, Inbound, run_key
 from dectrig_net.wire import DROP_KEY, OVER_KEY, STATUS_KEY, count, over_from_wire
 
@@ -207,9 +207,9 @@ class Supervisor:
             )
         how = states.get(first, "crashed, was killed or stopped answering")
         message = f"role {first} disappeared at plant time {self.lost[first]:.6f} s ({how})"
-        sensors_only = all(r.startswith("sensor/") for r in new)
+        sensors_only = all(is_sensor(r) for r in new)
         if not sensors_only:
-            first = next(r for r in new if not r.startswith("sensor/"))
+            first = next(r for r in new if not is_sensor(r))
             how = states.get(first, "crashed, was killed or stopped answering")
             raise RunAborted(
                 f"role {first} disappeared at plant time {self.lost[first]:.6f} s ({how})"
@@ -346,7 +346,7 @@ class Supervisor:
         self._finishing = True
         self.bus.publish("ctl/finish", self.finish_message(t_end, stopped, final_steps))
         reports = self._collect_reports(t_end)
-        lost_sensors = {r: t for r, t in self.lost.items() if r.startswith("sensor/")}
+        lost_sensors = {r: t for r, t in self.lost.items() if is_sensor(r)}
         summary = summary_from_reports(
             self.setup,
             reports,
@@ -355,7 +355,7 @@ class Supervisor:
             stopped=stopped,
             coordination=coordination,
             wall_time=time.perf_counter() - wall0,
-            lost={int(r.split("/")[1]): t for r, t in lost_sensors.items()} or None,
+            lost={sensor_index(r): t for r, t in lost_sensors.items()} or None,
         )
         # Only when something happened, so that an undisturbed run's summary stays
         # identical to ``dectrig simulate``'s.
@@ -441,7 +441,7 @@ class Supervisor:
                 if role == "plant" and self.progress is not None:
                     self.progress(
                         float(o["t"]),
-                        sum(v for k, v in self.tx_so_far.items() if k.startswith("sensor/")),
+                        sum(v for k, v in self.tx_so_far.items() if is_sensor(k)),
                         max(self.lag_now.values(), default=0.0),
                     )
 
