@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 from typing import Any
 
 from dectrig_net.topology import is_sensor, sensor_index, sensor_name
@@ -95,3 +96,30 @@ def install_signal_handlers() -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+# a wait for processes goes on past its time while one came up less than this long ago (s)
+ARRIVING = 5.0
+
+
+class Patience:
+    """A wait for many processes that goes on past ``timeout``, up to twice as long, as
+    long as one of them came in the last ARRIVING s: a busy machine that is still starting
+    them is slow, not broken."""
+
+    def __init__(self, timeout: float) -> None:
+        self.timeout = timeout
+        self.t0 = self.last = time.monotonic()
+        self.seen: int | None = None
+
+    def exhausted(self, arrived: int) -> bool:
+        """Whether to give up, ``arrived`` processes being there now."""
+        now = time.monotonic()
+        if arrived != self.seen:
+            self.seen, self.last = arrived, now
+        arriving = now - self.last < ARRIVING and now < self.t0 + 2 * self.timeout
+        return now >= self.t0 + self.timeout and not arriving
+
+    @property
+    def waited(self) -> float:
+        return time.monotonic() - self.t0

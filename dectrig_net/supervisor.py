@@ -19,6 +19,7 @@ from dectrig_net.faults import (
     DEFAULT_LEASE,
     LOGGER_WAIT,
     ROLE_WAIT_ENV,
+    Patience,
     RoleLost,
     RunAborted,
     role_list,
@@ -31,9 +32,6 @@ from dectrig_net.stats import DelayHistogram
 from dectrig_net.topology import is_sensor, role_names, sensor_index
 from dectrig_net.transport import Bus, Inbound, run_key
 from dectrig_net.wire import DROP_KEY, OVER_KEY, STATUS_KEY, count, over_from_wire
-
-# the wait for roles goes on past its time while one came up less than this long ago (s)
-ARRIVING = 5.0
 
 
 class Supervisor:
@@ -112,23 +110,15 @@ class Supervisor:
         return [*self.names, "logger"] if self.with_logger else list(self.names)
 
     def wait_for_roles(self, timeout: float | None = None) -> None:
-        """Until every role is up. Past ``timeout`` the wait goes on, up to twice as long,
-        as long as some role came up in the last ARRIVING s: a busy machine that is still
-        starting them is slow, not broken."""
-        timeout = role_wait(len(self._waited())) if timeout is None else timeout
-        t0 = time.monotonic()
-        deadline, last_arrival, seen = t0 + timeout, t0, len(self.alive)
+        """Until every role is up (with ``faults.Patience``)."""
+        patience = Patience(role_wait(len(self._waited())) if timeout is None else timeout)
         while set(self._waited()) - self.alive:
-            now = time.monotonic()
-            if len(self.alive) != seen:
-                seen, last_arrival = len(self.alive), now
-            arriving = now - last_arrival < ARRIVING and now < t0 + 2 * timeout
-            if now >= deadline and not arriving:
+            if patience.exhausted(len(self.alive)):
                 missing = sorted(set(self._waited()) - self.alive)
                 raise RunAborted(
                     f"{len(missing)} of {len(self._waited())} roles did not come up within "
-                    f"{now - t0:.0f} s, still starting: {role_list(missing)} (wait longer "
-                    f"with --role-wait SECONDS or {ROLE_WAIT_ENV})"
+                    f"{patience.waited:.0f} s, still starting: {role_list(missing)} (wait "
+                    f"longer with --role-wait SECONDS or {ROLE_WAIT_ENV})"
                 )
             msg = self.bus.get(0.1)
             if msg is not None and msg.key == "@alive":
@@ -136,24 +126,18 @@ class Supervisor:
 
     def prepare(self, timeout: float | None = None) -> None:
         """Ask until every role says its publishers are matched, and ours are too."""
-        timeout = role_wait(len(self._waited())) if timeout is None else timeout
+        patience = Patience(role_wait(len(self._waited())) if timeout is None else timeout)
         ready: set[str] = set()
-        t0 = time.monotonic()
-        deadline, last_arrival, seen = t0 + timeout, t0, 0
         last = 0.0
         while True:
             ours = self.bus.matched("ctl/start")
             if ours and ready >= set(self._waited()):
                 return
-            now = time.monotonic()
-            if len(ready) != seen:
-                seen, last_arrival = len(ready), now
-            arriving = now - last_arrival < ARRIVING and now < t0 + 2 * timeout
-            if now > deadline and not arriving:
+            if patience.exhausted(len(ready)):
                 missing = role_list(sorted(set(self._waited()) - ready)) or "the supervisor"
                 raise RunAborted(
-                    f"not connected within {now - t0:.0f} s: {missing} (wait longer with "
-                    f"--role-wait SECONDS or {ROLE_WAIT_ENV})"
+                    f"not connected within {patience.waited:.0f} s: {missing} (wait longer "
+                    f"with --role-wait SECONDS or {ROLE_WAIT_ENV})"
                 )
             if time.monotonic() - last > 0.1:
                 last = time.monotonic()
