@@ -222,11 +222,12 @@ class RoleRunner:
             self.links[d].restore(state)
         self.role.restore(role)  # type: ignore[attr-defined]
 
-    def propose(self) -> Proposal | None:
+    def propose(self, until: float = math.inf) -> Proposal | None:
         """Step ahead to the role's next event on a copy of its state, keeping the result
-        until ``commit`` or ``discard``; None if the role has no next event."""
+        until ``commit`` or ``discard``; None if the role has no next event up to
+        ``until`` (the end of the run: nobody is granted a later time)."""
         t = min(self.role.next_time(), self.pending_min())
-        if not math.isfinite(t):
+        if not t <= until or not math.isfinite(t):
             return None
         before = self._snapshot()
         sent, obs, done = self.step(t)

@@ -367,8 +367,8 @@ class RoleNode:
                 continue
             self.runner.discard()
             sent, obs, done = self.runner.step(grant.t, step)
-            if self.ahead and done.halt is None and done.next_time <= self.setup.duration:
-                done = replace(done, ahead=self.runner.propose())
+            if self.ahead and done.halt is None:
+                done = replace(done, ahead=self.runner.propose(self.setup.duration))
             onward = passed_on(grant, done)
             for env in sent:
                 g = onward.get(env.dst) if env.deliver <= grant.t else None

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from dectrig_net.admission import SUPERVISOR
-from dectrig_net.engine import simulate, summary_from_reports
+from dectrig_net.engine import summary_from_reports
 from dectrig_net.rolenode import RoleNode
 from dectrig_net.setup import Setup
 from dectrig_net.supervisor import Supervisor
@@ -130,7 +130,3 @@ def networked(setup: Setup, seed: int, on_fault: str = "stop",
     summary = summary_from_reports(setup, sup.reports, clock="virtual", end_time=t_end,
                                    stopped=stopped, coordination=coordination)
     return summary, over
-
-
-def simulated(setup: Setup) -> dict[str, Any]:
-    return simulate(setup)

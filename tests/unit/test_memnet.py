@@ -5,8 +5,9 @@ random order: the result equals ``simulate`` bit for bit, whatever the order."""
 from __future__ import annotations
 
 import pytest
-from memnet import networked, simulated
+from memnet import networked
 
+from dectrig_net.engine import simulate
 from dectrig_net.scenario import apply_overrides, load_scenario
 from dectrig_net.setup import prepare
 
@@ -37,7 +38,7 @@ def test_any_delivery_order_gives_the_simulated_run(
     name: str, overrides: list[str] | None, on_fault: str, order: int
 ) -> None:
     setup = setup_of(name, 0.3, overrides)
-    ref = simulated(setup)
+    ref = simulate(setup)
     got, over = networked(setup, seed=order, on_fault=on_fault)
     assert comparable(got) == comparable(ref)
     assert over["rounds"] == ref["coordination"]["rounds"]
@@ -45,7 +46,7 @@ def test_any_delivery_order_gives_the_simulated_run(
 
 def test_every_transmission_after_the_first_is_a_taken_proposal() -> None:
     setup = setup_of("batch-reactor", 0.5)
-    tx = sum(len(s["times"]) for s in simulated(setup)["sensors"])
+    tx = sum(len(s["times"]) for s in simulate(setup)["sensors"])
     stop, over_stop = networked(setup, seed=3, on_fault="stop")
     cont, over_cont = networked(setup, seed=3, on_fault="continue")
     assert comparable(stop) == comparable(cont)
