@@ -103,9 +103,8 @@ def role_of(argv: list[str]) -> str | None:
     return cmd if cmd in ("router", "plant", "controller", "logger") else None
 
 
-def listening_sockets(pids: list[int]) -> list[tuple[int, str, str, int]]:
-    """(pid, table, address, port) of every listening TCP socket (and every bound UDP
-    socket) that belongs to one of ``pids``, read from /proc/net/{tcp,tcp6,udp,udp6}."""
+def socket_owners(pids: list[int]) -> dict[str, int]:
+    """socket inode -> pid, for the sockets open in ``pids`` (gone processes skipped)."""
     inode_pid: dict[str, int] = {}
     for pid in pids:
         try:
@@ -118,6 +117,13 @@ def listening_sockets(pids: list[int]) -> list[tuple[int, str, str, int]]:
                     inode_pid[target[8:-1]] = pid
         except OSError:
             continue
+    return inode_pid
+
+
+def listening_sockets(pids: list[int]) -> list[tuple[int, str, str, int]]:
+    """(pid, table, address, port) of every listening TCP socket (and every bound UDP
+    socket) that belongs to one of ``pids``, read from /proc/net/{tcp,tcp6,udp,udp6}."""
+    inode_pid = socket_owners(pids)
     found = []
     for table in ("tcp", "tcp6", "udp", "udp6"):
         try:

@@ -35,7 +35,7 @@ from typing import Any
 import pytest
 import zenoh
 from conftest import simulated
-from test_robustness import ROLES4, Run, comparable, listening_sockets
+from test_robustness import ROLES4, Run, comparable, listening_sockets, socket_owners
 
 from dectrig_net import access
 from dectrig_net.auth import new_run_key
@@ -208,15 +208,7 @@ def test_foreign_sessions_cannot_reach_a_run(on: bool, monkeypatch: pytest.Monke
 
 def established(pids: list[int]) -> list[tuple[int, int]]:
     """(pid, remote port) of every established TCP connection of ``pids`` (IPv4)."""
-    inode_pid: dict[str, int] = {}
-    for pid in pids:
-        for fd in Path(f"/proc/{pid}/fd").iterdir():
-            try:
-                target = os.readlink(fd)
-            except OSError:
-                continue
-            if target.startswith("socket:["):
-                inode_pid[target[8:-1]] = pid
+    inode_pid = socket_owners(pids)
     found = []
     for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
         f = line.split()
