@@ -156,9 +156,20 @@ class PlantLogic:
 
     # -- internals -------------------------------------------------------------
     def _advance(self, t: float, include_end: bool = False) -> list[Out]:
-        """Move the state to time t along the current segment, emitting telemetry."""
+        """Move the state to time t, emitting telemetry. In real time a plant that steps
+        late may find t past its segment's end: it then follows the dynamics segment by
+        segment, since a polynomial read that far beyond its interval is garbage (a stall
+        of one segment length made V grow to 1e49)."""
         if self.seg is None or (t <= self.t and not include_end):
             return []
+        rows: list[Out] = []
+        while t > self.seg.t1:
+            rows += self._along(self.seg.t1, False)
+            self.seg = Segment(self.t, self.h, self._comps, self.prop.coeffs(self.x, self.u))
+        return rows + self._along(t, include_end)
+
+    def _along(self, t: float, include_end: bool) -> list[Out]:
+        """Move the state to t (within the current segment), emitting telemetry."""
         rows = self._telemetry(t, include_end)
         if t > self.t:
             # Scalar Clenshaw per component: the same floats as self.seg(t), less overhead.

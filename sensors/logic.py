@@ -120,7 +120,8 @@ class SensorLogic:
 
     def _transmit(self, t: float) -> list[Out]:
         assert self.seg is not None
-        value = self.seg.value(self.seg.comps.index(self.index - 1), t)
+        # past the segment's end (late in real time) the last sensed value stands
+        value = self.seg.value(self.seg.comps.index(self.index - 1), min(t, self.seg.t1))
         self.held, self.t_last = value, t
         self.times.append(t)
         if self.trigger == "periodic":
@@ -177,7 +178,11 @@ class SensorLogic:
                 xi = self._x(ts)
                 return (held - xi) ** 2 - w2 * xi * xi
 
-        end = seg.t1 if start <= seg.t1 else start  # late in real time: test the present
+        if start > seg.t1:
+            # Late in real time, past the segment: the last sensed value stands for the
+            # present (a polynomial read beyond its interval is garbage).
+            return start if float(g(np.array([seg.t1]))[0]) >= 0.0 else math.inf
+        end = seg.t1
         if self.trigger == "centralized":
             root = first_crossing(g, start, end)
         else:

@@ -190,6 +190,38 @@ def test_plant_segments_are_the_closed_form_solution() -> None:
     assert not [o for o in out if o.kind == "obs"]  # telemetry_off: no rows
 
 
+def test_a_plant_stepping_late_follows_the_dynamics_not_its_segment() -> None:
+    """Real time: a plant that steps 3.5 segment lengths late (a stalled machine) has
+    the state of the closed form there, exactly the state of a plant that stepped at
+    every segment's end, instead of its first segment read far beyond its interval."""
+    system = batch_reactor()
+    x0, xs0 = np.array([1.0, 0.0, 1.0, 0.0]), np.array([0.9, 0.1, 1.0, 0.0])
+    late, timely = (PlantLogic(system, x0=x0, xs0=xs0, segment=H, full_state_sensing=False)
+                    for _ in range(2))
+    for p in (late, timely):
+        p.telemetry_off()
+        p.step(0.0, [])
+    t = 3.5 * H
+    while timely.next_time() < t:
+        timely.step(timely.next_time(), [])
+    timely.step(t, [Envelope("u", "controller", "plant", 0, t, t, {"u": [0.0, 0.0]})])
+    late.step(t, [Envelope("u", "controller", "plant", 0, t, t, {"u": [0.0, 0.0]})])
+    assert late.x.tolist() == timely.x.tolist()
+    want = _closed_form(system.A, system.B, x0, system.K @ xs0, t)
+    np.testing.assert_allclose(late.x, want, rtol=0, atol=1e-12)
+
+
+def test_a_sensor_past_its_segment_holds_the_last_sensed_value() -> None:
+    """Real time, the new segment late: the sensor transmits x_i at its segment's end,
+    the last value it knows, not the polynomial read beyond its interval."""
+    s = SensorLogic(1, trigger="decentralized", w=0.1, T=0.001, held=5.0)
+    s.step(0.0, [segment_env(poly_segment(0.0, [1.0, -2.0]))])
+    t = 3.0 * H  # the segment ends at H
+    (tx,) = [o for o in s.step(t, []) if o.kind == "tx"]
+    assert tx.body["value"] == pytest.approx(1.0 - 2.0 * H, abs=1e-12)
+    assert s.times[-1] == t
+
+
 def test_plant_telemetry_rows_at_the_telemetry_rate() -> None:
     system = batch_reactor()
     p = PlantLogic(system, x0=np.ones(4), xs0=np.ones(4), segment=H, full_state_sensing=True,
