@@ -455,7 +455,12 @@ class RoleNode:
     def _note_delays(
         self, ideal: float, now: float, sent: list[Envelope], applied: list[Envelope]
     ) -> None:
-        """Real-time instrumentation: how late the network sends and the actuation are."""
+        """Real-time instrumentation: how late the network sends and the actuation are.
+
+        A send counts from the ideal trigger instant until the publication is out. An
+        input counts from its transmission's sampling instant until ``now``, the plant
+        time from which the dynamics follow it; what the plant does after that (new
+        segments for the sensors) is sensing for the next event, not actuation."""
         speed = self.start["speed"] if self.start else 1.0
         done = self._now()  # plant time once the publications are out
         if ideal <= now and any(e.kind == "tx" for e in sent):
@@ -464,7 +469,7 @@ class RoleNode:
             t_tx = e.body.get("t_tx")
             if isinstance(t_tx, (int, float)) and math.isfinite(t_tx):
                 self.delays.setdefault("actuation_delay", DelayHistogram()).add(
-                    (done - t_tx) / speed
+                    (now - t_tx) / speed
                 )
 
     def _serve_realtime(self) -> None:

@@ -367,7 +367,8 @@ class Supervisor:
                     self.refused += 1
         if delays:  # real time only: the pooled distribution over every role, wall seconds
             summary["delays"] = {
-                kind: {"n": h.n, "p50": h.quantile(0.5), "p99": h.quantile(0.99), "max": h.high}
+                kind: {"n": h.n, "min": h.low, "p50": h.quantile(0.5), "p99": h.quantile(0.99),
+                       "max": h.high}
                 for kind, h in delays.items()
                 if h.n
             }

@@ -330,6 +330,27 @@ def test_realtime_batch_reactor(speed: float) -> None:
     assert got["links"]["controller_to_plant"]["transport_mean"] > 0
 
 
+@pytest.mark.timeout(120)
+def test_realtime_delays_respect_the_emulated_latencies() -> None:
+    """Real time: an input takes effect no sooner than its transmission's sampling instant
+    plus both links' emulated latencies, however fast the machine; every event counts.
+    (How close to that bound the run comes depends on the machine: bench_testbed.py.)"""
+    up, down = 0.004, 0.003  # sensor -> controller, controller -> plant (plant s = wall s)
+    got = networked(
+        "batch-reactor", "--clock", "realtime", "--duration", "1",
+        "--set", f"network.sensor_to_controller.latency={up}",
+        "--set", f"network.controller_to_plant.latency={down}",
+    )
+    d = got["delays"]
+    tx = sum(s["transmissions"] for s in got["sensors"])
+    assert tx > 10
+    # each transmission's input is applied once; the last may still be on its way
+    assert tx - 2 <= d["actuation_delay"]["n"] <= tx
+    assert d["actuation_delay"]["min"] >= up + down
+    assert d["actuation_delay"]["min"] <= d["actuation_delay"]["p50"] <= d["actuation_delay"]["max"]
+    assert d["send_delay"]["min"] >= 0.0 and d["send_delay"]["n"] <= tx
+
+
 # --------------------------------------------------------------------------------------
 # 4. Processes: one per role, none left behind
 # --------------------------------------------------------------------------------------
