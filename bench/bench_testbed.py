@@ -14,7 +14,11 @@ In one invocation it
    against both L: three hops per transmission (sensor -> controller -> plant
    -> sensors' new segments) is the causal minimum (target <= 3 against the
    lower L); and the same run under ``--on-fault continue``, where sensors
-   neither propose nor pass grants on, for comparison;
+   neither propose nor pass grants on, for comparison; and what stands in the
+   way: the CPU of all the run's processes per transmission, the messages a
+   transmission puts on the wire, and the CPU plain zenoh-python spends per put
+   and per received message (a paced stream between two processes, no project
+   code), which a transmission's messages cost before any of the project's work;
 3. runs it in real time and prints p50 / p99 of the delay from each ideal
    trigger instant to the actual send (target p99 <= 5 L_peer), and of the
    actuation delay, a sensor's send to the plant applying the resulting input,
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import socket
 import statistics
 import subprocess
@@ -36,7 +41,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-PING_KEY, PONG_KEY = "bench/ping", "bench/pong"
+PING_KEY, PONG_KEY, STREAM_KEY = "bench/ping", "bench/pong", "bench/stream"
 WARMUP = 100
 
 
@@ -129,6 +134,78 @@ def raw_one_way(mode: str, pings: int, express: bool = True) -> dict[str, float]
             if p is not None:
                 p.kill()
                 p.wait()
+
+
+def raw_sink(endpoint: str, count: int) -> None:
+    """The receiving end of ``raw_cpu_per_message``: count, then print its CPU."""
+    import zenoh
+
+    with zenoh.open(raw_config("peer", [endpoint], [])) as s:
+        n = [0]
+        first = [0.0]
+        done = threading.Event()
+
+        def on_sample(_sample: Any) -> None:
+            n[0] += 1
+            if n[0] == WARMUP:
+                first[0] = cpu_seconds()
+            elif n[0] == count:
+                done.set()
+
+        sub = s.declare_subscriber(STREAM_KEY, on_sample)
+        ok = done.wait(120)
+        used = cpu_seconds() - first[0]
+        del sub
+        print(json.dumps({"received": n[0], "cpu": used if ok else None}), flush=True)
+
+
+def cpu_seconds() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def raw_cpu_per_message(messages: int, gap: float = 0.001) -> dict[str, float]:
+    """CPU per message of plain zenoh-python (no project code), sender and receiver
+    apart: 300-byte express puts, one every ``gap`` s as in a run (not back to back, so
+    that each one pays its thread wake-ups as a run's messages do), to a peer whose
+    callback only counts. The sender's pacing (the same loop without puts) is measured
+    on its own and subtracted."""
+    import zenoh
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sink = subprocess.Popen([sys.executable, __file__, "--raw-sink", endpoint,
+                             str(messages + WARMUP)], stdout=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.5)
+        with zenoh.open(raw_config("peer", [], [endpoint])) as s:
+            pub = s.declare_publisher(STREAM_KEY, express=True)
+            deadline = time.monotonic() + 30.0
+            while not pub.matching_status.matching:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the sink process did not come up within 30 s")
+                time.sleep(0.01)
+            payload = b"x" * 300
+            for _ in range(WARMUP):
+                pub.put(payload)
+                time.sleep(gap)
+            c0 = cpu_seconds()
+            for _ in range(messages):
+                pub.put(payload)
+                time.sleep(gap)
+            c1 = cpu_seconds()
+            for _ in range(messages):
+                time.sleep(gap)
+            pacing = cpu_seconds() - c1
+            out, _ = sink.communicate(timeout=60)
+        got = json.loads(out)
+        if got["cpu"] is None:
+            raise RuntimeError(f"the sink received {got['received']} of the messages")
+        return {"put": max(0.0, c1 - c0 - pacing) / messages,
+                "receive": got["cpu"] / (messages - 1)}
+    finally:
+        if sink.poll() is None:
+            sink.kill()
+        sink.wait()
 
 
 def ping_loop(
@@ -229,18 +306,25 @@ def bus_one_way(pings: int) -> dict[str, float]:
 BENCH_KEY = bytes(range(32))
 
 
-def networked(*args: str) -> tuple[dict[str, Any], float]:
-    t0 = time.perf_counter()
+def children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def networked(*args: str) -> tuple[dict[str, Any], float, float]:
+    """The summary, the wall time of the whole command and the CPU seconds of all its
+    processes (the launcher waits for every role, so their time is in its children's)."""
+    t0, c0 = time.perf_counter(), children_cpu()
     proc = subprocess.run(
         cli("run", "batch-reactor", *args, "--no-viz", "--json"),
         capture_output=True,
         text=True,
         timeout=600,
     )
-    total = time.perf_counter() - t0
+    total, cpu = time.perf_counter() - t0, children_cpu() - c0
     if proc.returncode != 0:
         raise RuntimeError(f"dectrig run failed:\n{proc.stderr}")
-    return json.loads(proc.stdout), total
+    return json.loads(proc.stdout), total, cpu
 
 
 def latencies(pings: int) -> dict[str, dict[str, float]]:
@@ -259,6 +343,9 @@ def main() -> None:
     if sys.argv[1:2] == ["--raw-pong"]:
         raw_pong(sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5] == "1")
         return
+    if sys.argv[1:2] == ["--raw-sink"]:
+        raw_sink(sys.argv[2], int(sys.argv[3]))
+        return
     if sys.argv[1:2] == ["--bus-pong"]:
         bus_pong(sys.argv[2], int(sys.argv[3]))
         return
@@ -270,11 +357,12 @@ def main() -> None:
     args = ap.parse_args()
 
     before = latencies(args.pings)
-    virt, total = networked("--duration", str(args.duration))
+    per_message = raw_cpu_per_message(2000)
+    virt, total, virt_cpu = networked("--duration", str(args.duration))
     # the same run without proposals or grants passed on by sensors (what --on-fault
     # continue must do without): the protocol's own gain, side by side
-    plain, _ = networked("--duration", str(args.duration), "--on-fault", "continue")
-    open_run, _ = networked("--duration", str(args.duration), "--no-access")
+    plain, _, _ = networked("--duration", str(args.duration), "--on-fault", "continue")
+    open_run, _, _ = networked("--duration", str(args.duration), "--no-access")
     after = latencies(args.pings)
     L = {k: 0.5 * (before[k]["p50"] + after[k]["p50"]) for k in before}
     # L_peer: the better of zenoh's two ways to send, whichever the Bus uses
@@ -316,13 +404,24 @@ def main() -> None:
             f"  wall / (tx x 3 x L_{k:<6})     {wall / (tx * 3 * L[k]):8.2f}  "
             f"(L = {1e6 * L[k]:.1f} us; target <= 3 against the lower)"
         )
+    # What stands in the way: the run's CPU against what plain zenoh-python alone spends
+    # on the messages a transmission needs.
+    wire = coord.get("published", 0) / tx
+    zenoh_cpu = per_message["put"] + per_message["receive"]
+    print(f"  CPU of all its processes       {virt_cpu:8.2f} s  (start-up included): "
+          f"{1e3 * virt_cpu / tx:.2f} ms per tx")
+    print(f"  messages on the wire           {wire:8.1f} per tx; plain zenoh-python alone "
+          f"spends {1e6 * per_message['put']:.0f} us of CPU per put and "
+          f"{1e6 * per_message['receive']:.0f} us per message received (one every 1 ms), "
+          f"so {1e3 * wire * zenoh_cpu:.2f} ms per tx, {wire * zenoh_cpu * tx / virt_cpu:.0%} "
+          "of the run's CPU")
     pwall, pcoord = float(plain["wall_time"]), plain["coordination"]
     print("  the same with --on-fault continue (no proposals, sensors pass nothing on):")
     print(f"    wall {pwall:.2f} s, {pcoord['messages'] / tx:.2f} coordination messages per tx, "
           f"wall / (tx x 3 x L_peer) {pwall / (tx * 3 * L['peer']):.2f}; "
           f"proposals make the run {pwall / wall:.2f} x faster")
 
-    rt, rt_total = networked(
+    rt, rt_total, _ = networked(
         "--clock", "realtime", "--speed", str(args.speed), "--duration", str(args.rt_duration)
     )
     print(

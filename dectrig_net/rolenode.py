@@ -404,6 +404,7 @@ class RoleNode:
         rep = runner_report(self.runner)
         rep["malformed"] = self.refused
         rep["obs_sent"] = self.obs_sent
+        rep["published"] = self.bus.published
         if self.transport:
             rep["transport"] = {k: [h.mean, h.high] for k, h in self.transport.items()}
         if self.delays:

@@ -4,7 +4,8 @@ Always present: ``scenario``, ``duration``, ``trigger``, ``seed``, ``clock``, ``
 ``V_end``, ``controller_updates``, ``stopped`` (None, or {reason, time}), ``sensors``
 (per sensor: index, w, T, transmissions, min_interval, mean_interval, times), ``links``
 (per link: sent, delivered, dropped, mean_latency, max_latency; in real time also
-transport_mean, transport_max), ``coordination`` and ``wall_time``. Only when they
+transport_mean, transport_max), ``coordination`` (rounds, messages of the clock; networked
+runs also ``published``, the puts of the run's own traffic) and ``wall_time``. Only when they
 apply: ``updates`` (Theorem 3), ``lost`` (roles lost mid-run), ``malformed`` (networked
 runs: rejected messages per role), ``delays`` (real time: trigger to send, send to actuation,
 ``step_lag``: each step after its due instant), ``lag`` (real time: ``delays.step_lag``, how far
@@ -191,9 +192,13 @@ def format_human(s: dict[str, Any]) -> str:
         lines.append("(latencies in ms; 'transport' is the measured middleware latency)")
     coord = s.get("coordination")
     if coord:
-        lines.append(
-            f"\ncoordination: {coord.get('rounds', 0)} rounds, {coord.get('messages', 0)} messages"
-        )
+        line = (f"\ncoordination: {coord.get('rounds', 0)} rounds, "
+                f"{coord.get('messages', 0)} messages")
+        if coord.get("published"):
+            tx = sum(len(e.get("times", [])) for e in s.get("sensors", []))
+            per = f" ({coord['published'] / tx:.1f} per transmission)" if tx else ""
+            line += f"; {coord['published']} messages on the wire{per}"
+        lines.append(line)
     if s.get("malformed"):
         bad = {k: v for k, v in s["malformed"].items() if v}
         if bad:

@@ -330,6 +330,9 @@ class Supervisor:
         self._finishing = True
         self.bus.publish("ctl/finish", self.finish_message(t_end, stopped, final_steps))
         reports = self._collect_reports(t_end)
+        # messages the roles put on the wire for the run itself (see Bus.published)
+        coordination["published"] = sum(
+            r["published"] for r in reports.values() if count(r.get("published")))
         lost_sensors = {r: t for r, t in self.lost.items() if is_sensor(r)}
         summary = summary_from_reports(
             self.setup,

@@ -212,6 +212,10 @@ class Bus:
         self._lock = threading.Lock()
         self._send_lock = threading.Lock()  # seal and put in one order per channel
         self._closed = False  # callbacks may still run while the session closes
+        # Puts of the run's own traffic (data on net/, answers and grants on clock/): what
+        # a transmission costs on the wire, which bench_testbed sets against zenoh's CPU
+        # per message. Heartbeats, telemetry and reports are not counted.
+        self.published = 0
 
     @property
     def refused(self) -> int:
@@ -293,6 +297,7 @@ class Bus:
             pub = self.declare(key)
             payload = self.sealer.seal(key, encode(obj))
             pub.put(payload)
+            self.published += key.startswith(("net/", "clock/grant/", "clock/done"))
 
     def router_present(self) -> bool:
         """Whether this session still has its link to a router."""

@@ -201,6 +201,10 @@ def test_ideal_virtual_run_equals_simulate(name: str, duration: float | None) ->
     # Coordination traffic is counted apart from the sensors' transmissions.
     assert got["coordination"]["rounds"] == ref["coordination"]["rounds"]
     assert got["coordination"]["messages"] > 0
+    # Every input reached the plant in a put of its own, and every message the clock
+    # counted was one (those of its host's own role are function calls, not counted).
+    inputs = got["links"]["controller_to_plant"]["delivered"]
+    assert got["coordination"]["published"] >= inputs + got["coordination"]["messages"]
     assert all(v == 0 for v in got["malformed"].values())
 
 

@@ -60,6 +60,7 @@ class MemoryBus:
     """What RoleNode and Supervisor use of ``transport.Bus``."""
 
     refused = 0
+    published = 0
 
     def __init__(self, net: MemoryNet, name: str) -> None:
         self.net, self.name = net, name
