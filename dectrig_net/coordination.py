@@ -13,9 +13,10 @@ Rules (see ``protocol``):
 * A planned superstep is sent to each of its roles that nobody passed it on to; a
   passed-on grant must equal the plan (else the protocol is violated and the run ends).
 * A role's proposal is good for its next grant only; if that grant is exactly the one
-  it was computed for, it is taken: the role is told so (``Grant.proposed``), its answer
-  is taken at once, and its messages are handed to their receivers with the receiver's
-  next grant (or on their own if someone else grants that receiver).
+  it was computed for, it is taken: the role is not granted that superstep (it learns
+  from its next grant's step count, see ``Proposal``), its answer is taken at once, and
+  its messages are handed to their receivers with the receiver's next grant (or on their
+  own if someone else grants that receiver).
 * Under ``--on-fault continue`` nobody passes grants on and nothing is proposed; a
   dropped sensor's messages count only up to its last acknowledged superstep.
 
@@ -167,13 +168,12 @@ class Coordination:
                     return False
                 self.grants[name] = g
                 continue
-            take = proposal is not None and proposal.matches(grant, name)
-            if take:
-                assert proposal is not None
+            mine = self.coord.one(grant, name)
+            self.grants[name] = mine
+            if proposal is not None and proposal.matches(grant, name):
                 taken.append(proposal)
                 self.proposals_taken += 1
-            mine = self.coord.one(grant, name, proposed=take)
-            self.grants[name] = mine
+                continue  # nothing to send: relays and cut-offs still go out (_advance)
             self.send(name, mine, self._cuts(name), self.relay.pop(name, []))
             self.messages += name != self.local
         if set(passed) - set(self.dropped):

@@ -134,7 +134,12 @@ class Proposal:
     controller at once, instead of granting the sensor and waiting for it to send (two
     hops). It is exact because a role changes only by stepping, and its step depends only
     on t and the messages it holds: the coordinator accepts a proposal only for that very
-    grant, and the role, told so, adopts the state it computed (``RoleRunner.commit``).
+    grant, and the role adopts the state it computed (``RoleRunner.commit``).
+
+    Nobody tells the role that its proposal was taken: the next grant it sees counts one
+    superstep of its own more than it took (``Grant.steps``), and a grant it has not seen
+    cannot be on its way, since a superstep granted the usual way is not complete without
+    its answer, nor the next one planned. One message per transmission less.
     """
 
     t: float
@@ -303,7 +308,6 @@ class Grant:
     # once proposals are accepted, see ``Proposal``)
     steps: dict[str, int] = field(default_factory=dict)
     forward_steps: dict[str, int] | None = None  # the same for every role, with ``forward``
-    proposed: bool = False  # the coordinator took the role's proposal for this superstep
 
 
 def passed_on(grant: Grant, done: Done) -> dict[str, Grant]:
@@ -396,14 +400,13 @@ class Coordinator:
         return Grant(self.step_no, t, active, {n: expected[n] for n in active}, forward,
                      {n: steps[n] for n in active}, forward_steps)
 
-    def one(self, grant: Grant, name: str, proposed: bool = False) -> Grant:
+    def one(self, grant: Grant, name: str) -> Grant:
         """``grant`` as sent to one of its roles."""
         return replace(
             grant,
             active=(name,),
             expected={name: grant.expected[name]},
             steps={name: grant.steps[name]},
-            proposed=proposed,
         )
 
     def taken(self) -> dict[str, int]:

@@ -331,6 +331,8 @@ class RoleNode:
             step = min(self.pending)
             grant = self.pending[step]
             took = grant.steps.get(self.name, self.steps)
+            if took == self.steps + 1 and self.runner.has_proposal():
+                self._commit_proposal()  # the superstep we skipped was our proposal
             if took != self.steps:
                 if took > self.steps:
                     return  # a superstep of ours whose grant has not arrived yet comes first
@@ -356,15 +358,6 @@ class RoleNode:
             del self.pending[step]
             self.admission.took(step)
             self.steps += 1
-            if grant.proposed:
-                # The coordinator took what we proposed: it has our answer and our
-                # messages, so we only adopt the state we computed then.
-                if not self.runner.has_proposal():
-                    self._fail(f"{self.name}: superstep {step} takes a proposal we did "
-                               "not make")
-                    return
-                self._telemetry(self.runner.commit())
-                continue
             self.runner.discard()
             sent, obs, done = self.runner.step(grant.t, step)
             if self.ahead and done.halt is None:
@@ -378,6 +371,12 @@ class RoleNode:
                 self.coordination.answer(done)  # may grant us the next superstep at once
             else:
                 self.bus.publish(DONE_KEY, done_to_wire(done))
+
+    def _commit_proposal(self) -> None:
+        """The clock took what we proposed (``protocol.Proposal``): it has our answer and
+        our messages, so we only adopt the state we computed then."""
+        self.steps += 1
+        self._telemetry(self.runner.commit())
 
     def _telemetry(self, obs: list[Out], flush: bool = False) -> None:
         if self.obs is None:
@@ -393,8 +392,11 @@ class RoleNode:
     def _finish_if_done(self) -> None:
         """Virtual time: report once every superstep of ours is taken (the grant of a taken
         proposal may arrive after the finish)."""
-        if self.t_end is not None and (self.final_steps is None
-                                       or self.steps >= self.final_steps):
+        if self.t_end is None:
+            return
+        if self.final_steps == self.steps + 1 and self.runner.has_proposal():
+            self._commit_proposal()  # our last superstep was a proposal the clock took
+        if self.final_steps is None or self.steps >= self.final_steps:
             self._finish(self.t_end)
 
     def _finish(self, t_end: float) -> None:

@@ -122,8 +122,6 @@ def grant_to_wire(g: Grant, name: str, drop: dict[str, int] | None = None) -> di
     if g.forward is not None:
         o["forward"] = g.forward
         o["forward_steps"] = g.forward_steps or {}
-    if g.proposed:
-        o["proposed"] = True
     if drop:
         o["drop"] = drop
     return o
@@ -137,8 +135,7 @@ def grant_from_wire(o: dict[str, Any], name: str) -> tuple[Grant, dict[str, int]
     """A grant for ``name`` and the cut-offs it carries; ValueError if malformed."""
     step, t, expected = o.get("step"), o.get("t"), o.get("expected")
     drop, forward, steps = o.get("drop", {}), o.get("forward"), o.get("steps")
-    if not (count(step) and finite(t) and count(expected) and count(steps)
-            and isinstance(o.get("proposed", False), bool)):
+    if not (count(step) and finite(t) and count(expected) and count(steps)):
         raise ValueError("bad grant")
     if not _counts(drop):
         raise ValueError("bad grant cut-offs")
@@ -146,7 +143,7 @@ def grant_from_wire(o: dict[str, Any], name: str) -> tuple[Grant, dict[str, int]
     if forward is not None and not (_counts(forward) and _counts(forward_steps)):
         raise ValueError("bad grant template")
     grant = Grant(step, float(t), (name,), {name: expected}, forward, {name: steps},
-                  forward_steps, bool(o.get("proposed", False)))
+                  forward_steps)
     return grant, dict(drop)
 
 
