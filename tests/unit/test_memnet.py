@@ -98,3 +98,16 @@ def test_a_proposal_is_exactly_the_step_it_stands_for(overrides: list[str] | Non
                 runners[env.dst].receive(env)
             coord.done(done)
     assert checked > 50
+
+
+def test_a_run_that_ends_on_a_taken_proposal_equals_the_simulated_run() -> None:
+    """The sensor whose proposal the clock took last gets no later grant: only the
+    finish's step count tells it to adopt that state before it reports. A run that ends
+    half a millisecond after a transmission whose input is a millisecond on its way."""
+    overrides = ["network.controller_to_plant.latency=0.001"]
+    ref = simulate(setup_of("batch-reactor", 0.3, overrides))
+    last = max(t for s in ref["sensors"] for t in s["times"])
+    setup = setup_of("batch-reactor", last + 0.0005, overrides)
+    got, over = networked(setup, seed=1)
+    assert comparable(got) == comparable(simulate(setup))
+    assert over["proposals"] > 0
