@@ -444,6 +444,17 @@ def main() -> None:
             f"p99 {1e3 * d['p99']:7.3f} ms ({d['p99'] / L['peer']:5.2f} L)   "
             f"max {1e3 * d['max']:7.3f} ms   (n = {d['n']}; target {q} <= {target} L_peer)"
         )
+    known, late = delays.get("send_delay_known"), delays.get("sensed_late")
+    if known is not None or late is not None:
+        n_all = (known or {}).get("n", 0) + (late or {}).get("n", 0)
+        print(f"  of the sends, {(known or {}).get('n', 0)} of {n_all} had their instant known "
+              "in time (wake-up and publication)"
+              + (f": p50 {1e3 * known['p50']:.3f} ms, p99 {1e3 * known['p99']:.3f} ms"
+                 if known else ""))
+        if late is not None:
+            print(f"  {late['n']} learned of it only from a segment that came after it, "
+                  f"p50 {1e3 * late['p50']:.3f} ms, p99 {1e3 * late['p99']:.3f} ms late "
+                  "(an input changed the trajectory; its segment had to travel)")
     for name, link in sorted(rt["links"].items()):
         if "transport_mean" in link:
             print(

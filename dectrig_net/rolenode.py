@@ -96,6 +96,7 @@ class RoleNode:
         # (sensors), and a sensor's send -> the input applied (plant).
         self.delays: dict[str, DelayHistogram] = {}
         self.lag = 0.0  # real time: wall seconds the last step came after its due time
+        self.sensed_at = -math.inf  # real time: plant time the latest segment arrived
         self.start: dict[str, Any] | None = None
         self.failure: str | None = None
         self.t_end: float | None = None  # the supervisor's finish
@@ -427,6 +428,8 @@ class RoleNode:
         link = link_in(self.name, env)
         if link:
             self.transport.setdefault(link, DelayHistogram()).add((at - env.sent) / speed)
+        if env.kind == "segment":
+            self.sensed_at = at
         self.runner.receive(
             Envelope(env.kind, env.src, env.dst, env.seq, env.sent,
                      at + (env.deliver - env.sent), env.body)
@@ -460,14 +463,25 @@ class RoleNode:
     ) -> None:
         """Real-time instrumentation: how late the network sends and the actuation are.
 
-        A send counts from the ideal trigger instant until the publication is out. An
-        input counts from its transmission's sampling instant until ``now``, the plant
-        time from which the dynamics follow it; what the plant does after that (new
-        segments for the sensors) is sensing for the next event, not actuation."""
+        A send counts from the ideal trigger instant until the publication is out; it is
+        also counted apart by what made it late. ``sensed_late``: the trajectory that
+        crosses the threshold reached the sensor only after the crossing (an input
+        changed it, and its new segment travelled from the plant), by how much.
+        ``send_delay_known``: the sends whose instant was known in time, so that what
+        delays them is the wake-up and the publication. An input counts from its
+        transmission's sampling instant until ``now``, the plant time from which the
+        dynamics follow it; what the plant does after that (new segments for the
+        sensors) is sensing for the next event, not actuation."""
         speed = self.start["speed"] if self.start else 1.0
         done = self._now()  # plant time once the publications are out
         if ideal <= now and any(e.kind == "tx" for e in sent):
             self.delays.setdefault("send_delay", DelayHistogram()).add((done - ideal) / speed)
+            if self.sensed_at > ideal:
+                self.delays.setdefault("sensed_late", DelayHistogram()).add(
+                    (self.sensed_at - ideal) / speed)
+            else:
+                self.delays.setdefault("send_delay_known", DelayHistogram()).add(
+                    (done - ideal) / speed)
         for e in applied:
             t_tx = e.body.get("t_tx")
             if isinstance(t_tx, (int, float)) and math.isfinite(t_tx):

@@ -353,6 +353,9 @@ def test_realtime_delays_respect_the_emulated_latencies() -> None:
     assert d["actuation_delay"]["min"] >= up + down
     assert d["actuation_delay"]["min"] <= d["actuation_delay"]["p50"] <= d["actuation_delay"]["max"]
     assert d["send_delay"]["min"] >= 0.0 and d["send_delay"]["n"] <= tx
+    # every send is either known in time or sensed late, never both
+    split = [d[k]["n"] for k in ("send_delay_known", "sensed_late") if k in d]
+    assert sum(split) == d["send_delay"]["n"]
 
 
 # --------------------------------------------------------------------------------------
