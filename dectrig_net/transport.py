@@ -325,18 +325,24 @@ class Bus:
             pass
 
 
+def _reject(token: str) -> float:
+    raise ValueError(f"non-finite number {token}")
+
+
+# One of each, made once: json.dumps and json.loads with options build a new encoder or
+# decoder on every call, which costs as much as encoding a small message.
+# repr-exact floats: JSON from Python round-trips float64 bit for bit.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_DECODER = json.JSONDecoder(parse_constant=_reject)
+
+
 def encode(obj: Any) -> bytes:
-    # repr-exact floats: JSON from Python round-trips float64 bit for bit.
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    return _ENCODER.encode(obj).encode()
 
 
 def decode(payload: bytes) -> Any:
-    """JSON without NaN/Infinity; any malformed input raises ValueError."""
-
-    def reject(token: str) -> float:
-        raise ValueError(f"non-finite number {token}")
-
+    """UTF-8 JSON without NaN/Infinity; any malformed input raises ValueError."""
     try:
-        return json.loads(payload, parse_constant=reject)
+        return _DECODER.decode(payload.decode("utf-8"))
     except RecursionError:  # deeply nested junk
         raise ValueError("nested too deeply") from None
