@@ -97,6 +97,7 @@ class RoleNode:
         self.delays: dict[str, DelayHistogram] = {}
         self.lag = 0.0  # real time: wall seconds the last step came after its due time
         self.sensed_at = -math.inf  # real time: plant time the latest segment arrived
+        self.wake_at = -math.inf  # real time: plant time the main thread sleeps until
         self.start: dict[str, Any] | None = None
         self.failure: str | None = None
         self.t_end: float | None = None  # the supervisor's finish
@@ -436,7 +437,12 @@ class RoleNode:
         )
         if self.runner.pending_min() <= self._now():
             self._step_realtime()  # due now: act here, not after a thread hand-off
-        else:
+        # The main thread sleeps until the role's next event as it was before this
+        # message; wake it if the message made that event earlier. (Not doing so after
+        # a step here let a sensor whose new segment crossed sooner oversleep up to the
+        # 50 ms cap: most of the trigger-to-send tail.) Waking it for nothing would
+        # cost a context switch per sensor and segment.
+        if min(self.runner.role.next_time(), self.runner.pending_min()) < self.wake_at:
             self.lock.notify_all()
 
     def _step_realtime(self) -> None:
@@ -514,7 +520,10 @@ class RoleNode:
                     self._step_realtime()
                     continue
                 self._telemetry([])  # a batch waiting too long goes out
-                self.lock.wait(max(0.0, min((min(due, duration) - now) / speed, 0.05)))
+                sleep = max(0.0, min((min(due, duration) - now) / speed, 0.05))
+                self.wake_at = now + sleep * speed
+                self.lock.wait(sleep)
+                self.wake_at = -math.inf  # awake: nobody need wake it
         self._linger()
 
     def _linger(self, timeout: float = 10.0) -> None:
