@@ -71,6 +71,15 @@ def destinations(setup: Setup, name: str) -> list[str]:
     return _destinations(name, setup.n)
 
 
+def _measure(hists: dict[str, DelayHistogram], key: str, x: float) -> None:
+    """Add x to ``hists[key]`` (made on first use: ``setdefault`` would build a histogram
+    per sample, in real time's per-message path)."""
+    h = hists.get(key)
+    if h is None:
+        h = hists[key] = DelayHistogram()
+    h.add(x)
+
+
 def link_in(name: str, env: Envelope) -> str | None:
     """The emulated link a message to ``name`` came over (sensing has none)."""
     return link_name(env.kind, env.src, name)
@@ -428,7 +437,7 @@ class RoleNode:
         at = (arrival - wall0) * speed
         link = link_in(self.name, env)
         if link:
-            self.transport.setdefault(link, DelayHistogram()).add((at - env.sent) / speed)
+            _measure(self.transport, link, (at - env.sent) / speed)
         if env.kind == "segment":
             self.sensed_at = at
         self.runner.receive(
@@ -454,7 +463,7 @@ class RoleNode:
         if due <= now:  # how far behind the wall clock this step is (the summary's "lag")
             speed = self.start["speed"] if self.start else 1.0
             self.lag = (now - max(due, 0.0)) / speed
-            self.delays.setdefault("step_lag", DelayHistogram()).add(self.lag)
+            _measure(self.delays, "step_lag", self.lag)
         applied = [e for e in self.runner.inbox if e.kind == "u" and e.deliver <= now]
         sent, obs, done = self.runner.step(now)
         for env in sent:
@@ -481,19 +490,15 @@ class RoleNode:
         speed = self.start["speed"] if self.start else 1.0
         done = self._now()  # plant time once the publications are out
         if ideal <= now and any(e.kind == "tx" for e in sent):
-            self.delays.setdefault("send_delay", DelayHistogram()).add((done - ideal) / speed)
+            _measure(self.delays, "send_delay", (done - ideal) / speed)
             if self.sensed_at > ideal:
-                self.delays.setdefault("sensed_late", DelayHistogram()).add(
-                    (self.sensed_at - ideal) / speed)
+                _measure(self.delays, "sensed_late", (self.sensed_at - ideal) / speed)
             else:
-                self.delays.setdefault("send_delay_known", DelayHistogram()).add(
-                    (done - ideal) / speed)
+                _measure(self.delays, "send_delay_known", (done - ideal) / speed)
         for e in applied:
             t_tx = e.body.get("t_tx")
             if isinstance(t_tx, (int, float)) and math.isfinite(t_tx):
-                self.delays.setdefault("actuation_delay", DelayHistogram()).add(
-                    (now - t_tx) / speed
-                )
+                _measure(self.delays, "actuation_delay", (now - t_tx) / speed)
 
     def _serve_realtime(self) -> None:
         assert self.start is not None
