@@ -91,6 +91,8 @@ def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
     if observer is None:
         # Telemetry only feeds an observer; the summary does not use it.
         runners["plant"].role.telemetry_off()  # type: ignore[attr-defined]
+        for r in runners.values():
+            r.observed = False
     coord = Coordinator(names, setup.duration)
     while (grant := coord.plan()) is not None:
         results = [runners[name].step(grant.t, grant.step) for name in grant.active]

@@ -60,17 +60,23 @@ class Link:
 
     def transmit(self, t: float) -> float | None:
         """Send a message at time t: its delivery time, or None if it is lost."""
-        self.stats.sent += 1
-        if self._lost(self.spec.loss):
-            self.stats.dropped += 1
+        stats, spec = self.stats, self.spec
+        stats.sent += 1
+        if spec.loss is not None and self._lost(spec.loss):
+            stats.dropped += 1
             return None
-        delay = self.spec.latency + self._jitter(self.spec.jitter)
-        deliver = max(t + delay, self._last_delivery)
+        delay = spec.latency + (0.0 if spec.jitter is None else self._jitter(spec.jitter))
+        # max() spelled out (its call costs more than this; ``simulate`` sends ~2 per
+        # transmission): max(a, b) is ``b if b > a else a``, ties and signed zeros alike
+        deliver, last = t + delay, self._last_delivery
+        if last > deliver:
+            deliver = last
         self._last_delivery = deliver
         applied = deliver - t
-        self.stats.delivered += 1
-        self.stats.latency_sum += applied
-        self.stats.latency_max = max(self.stats.latency_max, applied)
+        stats.delivered += 1
+        stats.latency_sum += applied
+        if applied > stats.latency_max:
+            stats.latency_max = applied
         return deliver
 
     def snapshot(self) -> tuple[object, ...]:

@@ -32,7 +32,11 @@ from dectrig_net.topology import is_sensor
 NETWORK_KINDS = ("segment", "tx", "u", "params")
 
 
-@dataclass(frozen=True)
+# Out, Envelope and Grant are values: nothing changes one after it is made. They are not
+# ``frozen`` dataclasses only because a frozen dataclass's __init__ sets every field through
+# object.__setattr__, about 1 us more per object, and ``simulate`` makes some 25 of them
+# per transmission (``slots``, too, for the cheaper construction).
+@dataclass(slots=True)
 class Out:
     """Something a role emits: a network message (``kind`` in NETWORK_KINDS,
     addressed to ``dst``) or an observation for the logger (``kind`` "obs")."""
@@ -42,7 +46,7 @@ class Out:
     body: dict[str, Any]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Envelope:
     kind: str
     src: str
@@ -108,7 +112,7 @@ def validate_body(env: Envelope) -> None:
             raise ValueError("bad segment")
 
 
-@dataclass
+@dataclass(slots=True)
 class Done:
     """A role's answer to a superstep."""
 
@@ -158,6 +162,9 @@ class RoleRunner:
     _seq: dict[str, int] = field(default_factory=dict)
     # the state after a proposed step, until the coordinator decides (``propose``)
     _proposed: tuple[Any, list[Out]] | None = None
+    # False when nobody takes the observations (``simulate`` without an observer): the
+    # links' latency and drop records are then not made (the role's own still are)
+    observed: bool = True
 
     @property
     def name(self) -> str:
@@ -177,11 +184,23 @@ class RoleRunner:
         inbox = self.inbox
         valid: list[Envelope] = []
         if inbox:
-            due = [e for e in inbox if e.deliver <= t]
-            self.inbox = [] if len(due) == len(inbox) else [e for e in inbox if e.deliver > t]
-            if len(due) > 1:
-                due.sort(key=Envelope.order_key)
+            if len(inbox) == 1:
+                due = inbox if inbox[0].deliver <= t else []
+                if due:
+                    self.inbox = []
+            else:
+                due = [e for e in inbox if e.deliver <= t]
+                if len(due) == len(inbox):
+                    self.inbox = []
+                elif due:
+                    self.inbox = [e for e in inbox if e.deliver > t]
+                if len(due) > 1:
+                    due.sort(key=Envelope.order_key)
             for env in due:
+                # a plant's segment, the most frequent message, checked here directly
+                if env.kind == "segment" and isinstance(env.body.get("segment"), Segment):
+                    valid.append(env)
+                    continue
                 try:
                     validate_body(env)
                     valid.append(env)
@@ -189,18 +208,24 @@ class RoleRunner:
                     self.rejected += 1
         role = self.role
         outs = role.step(t, valid)
-        sent, obs = self.route(t, outs) if outs else ([], [])
         summary: dict[str, tuple[int, float]] = {}
-        for env in sent:
-            prev = summary.get(env.dst)
-            summary[env.dst] = (
-                (1, env.deliver) if prev is None else (prev[0] + 1, min(prev[1], env.deliver))
-            )
+        if outs:
+            sent, obs = self.route(t, outs)
+            for env in sent:
+                dst, deliver = env.dst, env.deliver
+                prev = summary.get(dst)
+                summary[dst] = (
+                    (1, deliver) if prev is None
+                    else (prev[0] + 1, deliver if deliver < prev[1] else prev[1])
+                )
+        else:
+            sent, obs = [], []
+        inbox = self.inbox
         done = Done(
             role.name,
             step_no,
             role.next_time(),
-            self.pending_min(),
+            min([e.deliver for e in inbox]) if inbox else math.inf,  # pending_min()
             summary,
             role.halted(),
             int(getattr(role, "transmission_count", 0)),
@@ -250,24 +275,27 @@ class RoleRunner:
         return self._proposed is not None
 
     def route(self, t: float, outs: list[Out]) -> tuple[list[Envelope], list[Out]]:
-        """Pass network messages through their links; observations go aside."""
+        """Pass network messages through their links; observations go aside (and are not
+        even made for the links if nobody observes, see ``observed``)."""
         sent: list[Envelope] = []
         obs: list[Out] = []
-        name, links, seqs = self.role.name, self.links, self._seq
+        name, links, seqs, observed = self.role.name, self.links, self._seq, self.observed
         for o in outs:
-            if o.kind == "obs":
+            kind = o.kind
+            if kind == "obs":
                 obs.append(o)
                 continue
             dst = o.dst
             link = links.get(dst)
             deliver = t if link is None else link.transmit(t)
             if deliver is None:
-                obs.append(Out("obs", "", {"kind": "drop", "link": link.name, "t": t}))  # type: ignore[union-attr]
+                if observed:
+                    obs.append(Out("obs", "", {"kind": "drop", "link": link.name, "t": t}))  # type: ignore[union-attr]
                 continue
             seq = seqs.get(dst, 0)
             seqs[dst] = seq + 1
-            sent.append(Envelope(o.kind, name, dst, seq, t, deliver, o.body))
-            if link is not None:
+            sent.append(Envelope(kind, name, dst, seq, t, deliver, o.body))
+            if link is not None and observed:
                 obs.append(
                     Out(
                         "obs",
@@ -289,7 +317,7 @@ def forwarders(names: list[str], sensors_too: bool) -> frozenset[str]:
         else FORWARDERS
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Grant:
     step: int
     t: float
@@ -375,8 +403,18 @@ class Coordinator:
         if self.halt is not None:
             return None
         names, nxt, pending = self.names, self._next, self._pending
-        due = [min(nxt[n], pending[n]) for n in names]
-        t = max(min(due), 0.0)
+        # Spelled out without min(), whose call costs more than the comparisons here (this
+        # runs once per superstep); the same values, ties and signed zeros included.
+        due: list[float] = []
+        t = math.inf
+        for n in names:
+            a, b = nxt[n], pending[n]
+            d = b if b < a else a
+            due.append(d)
+            if d < t:
+                t = d
+        if not t > 0.0:  # max(t, 0.0), t = min(due); a -0.0 stays -0.0
+            t = t if t == 0.0 else 0.0
         if t > self.duration:
             return None
         if t < self.t:
@@ -387,14 +425,17 @@ class Coordinator:
         active = tuple([n for n, d in zip(names, due, strict=True) if d <= t])
         self._waiting = set(active)
         self._incoming = {}
-        expected = self._expected
+        expected, steps = self._expected, self._steps
         forward = forward_steps = None
-        steps = self._steps
-        if len(active) == 1 and active[0] in self.passers and not self.dropped:
-            forward = {n: expected[n] for n in self.names}
-            forward_steps = {n: steps[n] for n in self.names}
-        return Grant(self.step_no, t, active, {n: expected[n] for n in active}, forward,
-                     {n: steps[n] for n in active}, forward_steps)
+        if len(active) == 1:
+            name = active[0]
+            if name in self.passers and not self.dropped:
+                forward = {n: expected[n] for n in names}
+                forward_steps = {n: steps[n] for n in names}
+            return Grant(self.step_no, t, active, {name: expected[name]}, forward,
+                         {name: steps[name]}, forward_steps)
+        return Grant(self.step_no, t, active, {n: expected[n] for n in active}, None,
+                     {n: steps[n] for n in active}, None)
 
     def one(self, grant: Grant, name: str, proposed: bool = False) -> Grant:
         """``grant`` as sent to one of its roles."""
@@ -418,14 +459,21 @@ class Coordinator:
     def done(self, d: Done) -> None:
         if d.name not in self._waiting or d.step != self.step_no:
             raise RuntimeError(f"unexpected report from {d.name} for step {d.step}")
-        self._waiting.discard(d.name)
-        self._steps[d.name] += 1
-        self._next[d.name] = d.next_time
-        self._pending[d.name] = min(d.pending_min, self._incoming.get(d.name, math.inf))
+        name = d.name
+        self._waiting.discard(name)
+        self._steps[name] += 1
+        self._next[name] = d.next_time
+        # min() spelled out (see ``plan``): min(a, b) is ``b if b < a else a``
+        pending, incoming, expected = self._pending, self._incoming, self._expected
+        inc = incoming.get(name, math.inf)
+        p = d.pending_min
+        pending[name] = inc if inc < p else p
         for dst, (count, first) in d.sent.items():
-            self._expected[dst] = self._expected.get(dst, 0) + count
-            self._pending[dst] = min(self._pending.get(dst, math.inf), first)
-            self._incoming[dst] = min(self._incoming.get(dst, math.inf), first)
+            expected[dst] = expected.get(dst, 0) + count
+            p = pending.get(dst, math.inf)
+            pending[dst] = first if first < p else p
+            inc = incoming.get(dst, math.inf)
+            incoming[dst] = first if first < inc else inc
         if d.halt is not None and self.halt is None:
             self.halt, self.halt_time = d.halt, self.t
 

@@ -296,7 +296,11 @@ def _grid_count(t0: float, h: float, t: float) -> int:
     ``bisect_right`` on them, from an estimate without building the list."""
     s = _FIXED_S_LIST
     last = len(s)
-    j = min(max(int((t - t0) / h * _FIXED_SCAN), 0), last)
+    j = int((t - t0) / h * _FIXED_SCAN)  # clamped to [0, last] (no min/max calls: hot)
+    if j < 0:
+        j = 0
+    elif j > last:
+        j = last
     while j < last and t0 + h * s[j] <= t:
         j += 1
     while j > 0 and t0 + h * s[j - 1] > t:

@@ -152,7 +152,13 @@ class SensorLogic:
                 tick = self._k_next * self.period
             return tick
         if self.trigger == "decentralized":
-            start = max(self.now, self.seg.t0, self.t_last + self.T)
+            # max(now, t0, t_last + T) without the call (the sensor's hot path): the first
+            # of the largest, as max() returns it
+            start, t0, armed = self.now, self.seg.t0, self.t_last + self.T
+            if t0 > start:
+                start = t0
+            if armed > start:
+                start = armed
         else:  # centralized and no-dwell: the condition alone, right after a transmission
             start = max(self.now, self.seg.t0, self.t_last)
             if start <= self.t_last:
