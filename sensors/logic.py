@@ -56,6 +56,12 @@ class SensorLogic:
         self.times: list[float] = []
         self._k_next = 0  # periodic: index of the next tick
         self._halt: str | None = None
+        # After a transmission at t the next search is postponed to the next step: the
+        # candidate is then only its lower bound, and _deferred the t it is searched for.
+        # Why: the transmission changes u, so a new segment comes, at t itself on an ideal
+        # link, and the search on the old one would be thrown away (one of the five
+        # searches per transmission). The result is the same: see ``step``.
+        self._deferred: float | None = None
 
     # -- the Role protocol -------------------------------------------------
     @property
@@ -79,6 +85,15 @@ class SensorLogic:
                 self.w = float(env.body["w"][self.index - 1])
                 self.T = float(env.body["T"][self.index - 1])
                 changed = True
+        if changed:
+            self._deferred = None
+        elif self._deferred is not None:
+            # Nothing new since the last transmission: its postponed search, exactly as it
+            # would have run at the end of that step (the state is the same, now too).
+            self.now = self._deferred
+            self._deferred = None
+            self._recompute()
+            self.now = t
         # Granted at its own candidate with nothing new: searching again from t would
         # return t itself (the condition holds there), so the search is skipped.
         if changed or self.candidate != t:
@@ -86,7 +101,7 @@ class SensorLogic:
         out: list[Out] = []
         if self.candidate <= t and self.seg is not None and self._halt is None:
             out.extend(self._transmit(t))
-            self._recompute()
+            self._postpone()
         return out
 
     def finish(self, t_end: float) -> list[Out]:
@@ -99,7 +114,8 @@ class SensorLogic:
     # -- stepping ahead (``RoleRunner.propose``) ------------------------------
     # Everything ``step`` changes. A step transmits at most once, so the list of
     # transmission times is kept as its length and last entry.
-    _STATE = ("now", "seg", "candidate", "held", "t_last", "w", "T", "_k_next", "_halt")
+    _STATE = ("now", "seg", "candidate", "held", "t_last", "w", "T", "_k_next", "_halt",
+              "_deferred")
 
     def snapshot(self) -> tuple[Any, ...]:
         return tuple(getattr(self, a) for a in self._STATE), len(self.times), self.times[-1:]
@@ -141,6 +157,16 @@ class SensorLogic:
     def _recompute(self) -> None:
         self.candidate = self._candidate()
 
+    def _postpone(self) -> None:
+        """Right after a transmission: the candidate as a lower bound, its search left to
+        the next step (see ``_deferred``); a periodic or halted sensor computes it now."""
+        if self.trigger == "periodic" or self._halt is not None or self.seg is None:
+            self._recompute()
+            return
+        self._deferred = self.now
+        # the search's result is inf or >= its start, and then min'ed with the silence term
+        self.candidate = self._bounded(self._start())
+
     def _candidate(self) -> float:
         if self.seg is None or self._halt is not None:
             return math.inf
@@ -151,6 +177,17 @@ class SensorLogic:
                 self._k_next += 1
                 tick = self._k_next * self.period
             return tick
+        return self._bounded(self._first_crossing(self._start()))
+
+    def _bounded(self, cand: float) -> float:
+        """The candidate: ``cand`` or, if sooner, the end of the longest allowed silence."""
+        if self.max_silence is not None:
+            cand = min(cand, max(self.now, self.t_last + self.max_silence))
+        return cand
+
+    def _start(self) -> float:
+        """Where the search for the next instant begins (not a periodic trigger)."""
+        assert self.seg is not None
         if self.trigger == "decentralized":
             # max(now, t0, t_last + T) without the call (the sensor's hot path): the first
             # of the largest, as max() returns it
@@ -163,10 +200,7 @@ class SensorLogic:
             start = max(self.now, self.seg.t0, self.t_last)
             if start <= self.t_last:
                 start = math.nextafter(self.t_last, math.inf)
-        cand = self._first_crossing(start)
-        if self.max_silence is not None:
-            cand = min(cand, max(self.now, self.t_last + self.max_silence))
-        return cand
+        return start
 
     def _first_crossing(self, start: float) -> float:
         seg = self.seg

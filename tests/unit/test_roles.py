@@ -109,6 +109,41 @@ def test_sensor_rule_against_a_brute_force_scan(
         assert np.all(g(np.linspace(start, H, 400), xs) < 1e-12)
 
 
+@pytest.mark.parametrize("trigger, max_silence", [("decentralized", None),
+                                                   ("decentralized", 0.004),
+                                                   ("no-dwell", None)])
+def test_the_search_postponed_after_a_transmission_finds_what_an_immediate_one_would(
+    trigger: str, max_silence: float | None
+) -> None:
+    """After a transmission the sensor reports a lower bound and searches at its next
+    step; with nothing new by then it ends on exactly the instant (the same float) that
+    searching at once, as before, gave: every transmission of a run on one segment."""
+    import copy
+
+    s = SensorLogic(1, trigger=trigger, w=0.05, T=0.003, held=1.3, max_silence=max_silence)
+    s.step(0.0, [segment_env(poly_segment(0.0, [1.0, -9.0, 40.0, 200.0]))])
+    checked = 0
+    for _ in range(1000):  # bounded: H / T transmissions at most
+        t = s.next_time()
+        if t > H:
+            break
+        if s._deferred is not None:
+            eager = copy.deepcopy(s)
+            eager.now, eager._deferred = eager._deferred, None
+            eager._recompute()
+            assert eager.candidate >= t  # the bound was one
+            n = len(s.times)
+            s.step(t, [])
+            if len(s.times) > n:  # transmitted at the bound: the search had said so
+                assert eager.candidate == t
+            else:
+                assert s.candidate == eager.candidate
+            checked += 1
+        else:
+            s.step(t, [])
+    assert checked >= 5
+
+
 def test_sensor_takes_new_parameters() -> None:
     s = SensorLogic(2, trigger="decentralized", w=0.1, T=0.01, held=1.0)
     s.step(0.0, [segment_env(Segment(0.0, H, (1,), poly_segment(0.0, [1.0, -3.0]).coeffs))])
