@@ -13,7 +13,7 @@ to 1e-9 s. It prints what it measures, whatever that is, with the cost per super
 and per transmission; ``--profile N`` adds the top N entries of a profile of simulate.
 """
 
-from __future__ import annotations
+from __future__ import annotations  # noqa: I001 (dectrig_net before numpy, see below)
 
 import argparse
 import sys
@@ -21,6 +21,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+# Before numpy: importing the package sets OpenBLAS to one thread, as it is in every
+# `dectrig` command. Imported after numpy, BLAS spawned worker threads for the tiny
+# matrices here and simulate's CPU time exceeded its wall time by 40 %.
+import dectrig_net  # noqa: F401
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

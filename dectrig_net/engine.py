@@ -93,7 +93,9 @@ def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
         runners["plant"].role.telemetry_off()  # type: ignore[attr-defined]
         for r in runners.values():
             r.observed = False
-    coord = Coordinator(names, setup.duration)
+    # No role passes grants on here (``passed_on`` saves network hops), so the coordinator
+    # need not prepare their templates; the supersteps are the same.
+    coord = Coordinator(names, setup.duration, passers=frozenset())
     while (grant := coord.plan()) is not None:
         results = [runners[name].step(grant.t, grant.step) for name in grant.active]
         for sent, obs, done in results:

@@ -165,6 +165,10 @@ class RoleRunner:
     # False when nobody takes the observations (``simulate`` without an observer): the
     # links' latency and drop records are then not made (the role's own still are)
     observed: bool = True
+    _counts: bool = False  # the role counts its transmissions
+
+    def __post_init__(self) -> None:
+        self._counts = hasattr(type(self.role), "transmission_count")
 
     @property
     def name(self) -> str:
@@ -228,7 +232,9 @@ class RoleRunner:
             min([e.deliver for e in inbox]) if inbox else math.inf,  # pending_min()
             summary,
             role.halted(),
-            int(getattr(role, "transmission_count", 0)),
+            # (hasattr on the class once: getattr with a default raises and catches an
+            # AttributeError at every step of the roles that do not count)
+            int(role.transmission_count) if self._counts else 0,  # type: ignore[attr-defined]
         )
         return sent, obs, done
 

@@ -127,7 +127,9 @@ class PlantLogic:
         if new_u is None and t < self.seg_end:
             return out
         out.extend(self._advance(t))
-        if not float(np.max(np.abs(self.x))) < DIVERGED:
+        # |x|_inf < DIVERGED, in Python floats (numpy's max costs more on 4 numbers); a NaN
+        # fails the comparison as it did np.max's
+        if not all([abs(v) < DIVERGED for v in self.x.tolist()]):
             # No segment from a state beyond floating point: stop the run and say why.
             self._halt = (
                 f"the plant state diverged (|x| >= {DIVERGED:g}) at t = {t:.6f} s: the loop "

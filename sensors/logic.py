@@ -129,11 +129,6 @@ class SensorLogic:
             self.times.extend(last)
 
     # -- trigger -------------------------------------------------------------
-    def _x(self, ts: Vector) -> Vector:
-        assert self.seg is not None
-        k = self.seg.comps.index(self.index - 1)
-        return self.seg(ts)[k]
-
     def _transmit(self, t: float) -> list[Out]:
         assert self.seg is not None
         # past the segment's end (late in real time) the last sensed value stands
@@ -206,8 +201,9 @@ class SensorLogic:
         seg = self.seg
         assert seg is not None
         held, w2, i = self.held, self.w * self.w, self.index - 1
-        if self.trigger == "centralized":
-            k = seg.comps.index(i)
+        k = seg.comps.index(i)
+        centralized = self.trigger == "centralized"
+        if centralized:
 
             def g(ts: Vector) -> Vector:
                 x = seg(ts)
@@ -215,17 +211,17 @@ class SensorLogic:
         else:
 
             def g(ts: Vector) -> Vector:
-                xi = self._x(ts)
+                xi = seg(ts)[k]
                 return (held - xi) ** 2 - w2 * xi * xi
 
-        if start > seg.t1:
+        end = seg.t1
+        if start > end:
             # Late in real time, past the segment: the last sensed value stands for the
             # present (a polynomial read beyond its interval is garbage).
-            return start if float(g(np.array([seg.t1]))[0]) >= 0.0 else math.inf
-        end = seg.t1
-        if self.trigger == "centralized":
+            return start if float(g(np.array([end]))[0]) >= 0.0 else math.inf
+        if centralized:
             root = first_crossing(g, start, end)
         else:
             # The same search specialised to one component: the hot path of a run.
-            root = first_level_crossing(seg, seg.comps.index(i), held, w2, start, end, g)
+            root = first_level_crossing(seg, k, held, w2, start, end, g)
         return math.inf if root is None else root
