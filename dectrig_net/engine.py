@@ -96,14 +96,17 @@ def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
     # No role passes grants on here (``passed_on`` saves network hops), so the coordinator
     # need not prepare their templates; the supersteps are the same.
     coord = Coordinator(names, setup.duration, passers=frozenset())
-    while (grant := coord.plan()) is not None:
-        results = [runners[name].step(grant.t, grant.step) for name in grant.active]
+    plan, report = coord.plan, coord.done
+    while (grant := plan()) is not None:
+        t, step = grant.t, grant.step
+        # every active role steps before any message of this superstep is delivered
+        results = [runners[name].step(t, step) for name in grant.active]
         for sent, obs, done in results:
             for env in sent:
                 runners[env.dst].receive(env)
             if observer is not None and obs:
                 observer(done.name, obs)
-            coord.done(done)
+            report(done)
     t_end = coord.end_time
     for name in names:
         obs = runners[name].role.finish(t_end)

@@ -428,8 +428,12 @@ class Coordinator:
         self.t = t
         self.step_no += 1
         self.rounds += 1
-        active = tuple([n for n, d in zip(names, due, strict=True) if d <= t])
-        self._waiting = set(active)
+        due_now = []
+        for n, d in zip(names, due, strict=True):  # a loop: no comprehension frame
+            if d <= t:
+                due_now.append(n)
+        active = tuple(due_now)
+        self._waiting = set(due_now)
         self._incoming = {}
         expected, steps = self._expected, self._steps
         forward = forward_steps = None
