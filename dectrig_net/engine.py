@@ -91,15 +91,22 @@ def simulate(setup: Setup, observer: Observer | None = None) -> dict[str, Any]:
     if observer is None:
         # Telemetry only feeds an observer; the summary does not use it.
         runners["plant"].role.telemetry_off()  # type: ignore[attr-defined]
-    coord = Coordinator(names, setup.duration)
-    while (grant := coord.plan()) is not None:
-        results = [runners[name].step(grant.t, grant.step) for name in grant.active]
+        for r in runners.values():
+            r.observed = False
+    # No role passes grants on here (``passed_on`` saves network hops), so the coordinator
+    # need not prepare their templates; the supersteps are the same.
+    coord = Coordinator(names, setup.duration, passers=frozenset())
+    plan, report = coord.plan, coord.done
+    while (grant := plan()) is not None:
+        t, step = grant.t, grant.step
+        # every active role steps before any message of this superstep is delivered
+        results = [runners[name].step(t, step) for name in grant.active]
         for sent, obs, done in results:
             for env in sent:
                 runners[env.dst].receive(env)
             if observer is not None and obs:
                 observer(done.name, obs)
-            coord.done(done)
+            report(done)
     t_end = coord.end_time
     for name in names:
         obs = runners[name].role.finish(t_end)
