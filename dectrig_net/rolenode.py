@@ -269,8 +269,10 @@ class RoleNode:
             if kind == "prepare":
                 with_logger = bool(o.get("logger"))
                 self.obs = [] if with_logger else None
+                # Observations only feed the logger: without one, the plant computes no
+                # telemetry rows and no role makes records of its links' latencies.
+                self.runner.observed = with_logger
                 if not with_logger and self.name == "plant":
-                    # Telemetry only feeds the logger: the plant need not compute it.
                     self.runner.role.telemetry_off()  # type: ignore[attr-defined]
                 if self._ready(with_logger):
                     self.bus.publish(
