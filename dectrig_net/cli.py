@@ -325,8 +325,10 @@ def _simulate_with_progress(setup: Any, progress: bool) -> dict[str, Any]:
             if kind == "tx":
                 state["tx"] += 1
                 state["t"] = max(state["t"], float(o.body["t"]))
-            elif kind == "plant" and o.body["t"]:
-                state["t"] = max(state["t"], float(o.body["t"][-1]))
+            elif kind == "plant":
+                from plant.telemetry import last_time
+
+                state["t"] = max(state["t"], last_time(o.body))
         show(state["t"], state["tx"], None)
 
     try:

@@ -47,6 +47,7 @@ from dectrig_net import __version__
 from dectrig_net.engine import simulate
 from dectrig_net.scenario import Scenario, ScenarioError, apply_overrides, to_toml
 from dectrig_net.setup import prepare
+from plant import telemetry
 
 RUN_LIMIT = 10_000  # runs (grid points x seeds) allowed without --yes
 COMBINATIONS_CHECKED = 1_000  # grids up to this many points have each point built up front
@@ -411,33 +412,28 @@ def _setup_for(job: Job, overrides: tuple[str, ...], seed: int) -> Any:
 class VRecorder:
     """An ``engine.simulate`` observer keeping the plant's telemetry (t, x, V)."""
 
-    def __init__(self) -> None:
-        self.t: list[float] = []
-        self.x: list[list[float]] = []  # per row block: (n, N) lists
-        self.V: list[float] = []
+    def __init__(self, system: Any) -> None:
+        self.system = system
+        self.parts: list[Any] = []  # plant.telemetry.Part, evaluated at the end
 
     def __call__(self, role: str, obs: list[Any]) -> None:
         if role != "plant":
             return
         for o in obs:
-            body = o.body
-            if body.get("kind") == "plant":
-                self.t.extend(body["t"])
-                self.V.extend(body["V"])
-                self.x.append(body["x"])
+            if o.body.get("kind") == "plant":
+                self.parts.append(telemetry.parse(o.body, self.system))
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.asarray(self.t, dtype=float)
-        V = np.asarray(self.V, dtype=float)
-        x = np.concatenate([np.asarray(b, dtype=float) for b in self.x], axis=1).T if self.x else (
-            np.zeros((0, 0))
-        )
-        return t, x, V
+        """t (N,), x (N, n), V (N,): the rows the plant computed, float for float."""
+        if not self.parts:
+            return np.zeros(0), np.zeros((0, 0)), np.zeros(0)
+        rows = telemetry.evaluate(self.system, self.parts)
+        return rows.t, rows.x.T, rows.V
 
 
 def simulate_with_samples(setup: Any) -> tuple[dict[str, Any], tuple[np.ndarray, ...]]:
     """The summary and the plant's (t, x, V) telemetry of one in-process run."""
-    rec = VRecorder()
+    rec = VRecorder(setup.system)
     summary = simulate(setup, rec)
     return summary, rec.arrays()
 

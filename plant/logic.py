@@ -24,6 +24,7 @@ from dectrig_net.protocol import Envelope, Out
 from dectrig_net.segments import NODES, TO_COEFFS, Segment, node_offsets
 from dectrig_net.systems import ControlSystem, LinearSystem, Matrix, Vector
 from dectrig_net.topology import sensor_name
+from plant import telemetry
 
 DIVERGED = 1e100  # |x| beyond this: V = x'Px would overflow float64 (about 1e308)
 TELEMETRY_RATE = 1000.0  # rows per plant second: dense enough for the paper's figures
@@ -183,40 +184,18 @@ class PlantLogic:
         self.rate = 0.0
 
     def _telemetry(self, t: float, include_end: bool) -> list[Out]:
+        """The rows k / rate in (self.t, t] (and t itself at the end) as the segment they
+        lie on: the observer evaluates them (plant/telemetry.py), off the run's path."""
         assert self.seg is not None
         if self.rate <= 0.0:  # telemetry off: nobody observes it (``simulate`` alone)
             return []
-        k_end = int(np.floor(t * self.rate + 1e-9))
-        ks = np.arange(self._next_row, k_end + 1)
-        ts = ks / self.rate
-        if include_end and (ts.size == 0 or ts[-1] < t):
-            ts = np.append(ts, t)
-        if ts.size == 0:
+        k0, k_end = self._next_row, int(np.floor(t * self.rate + 1e-9))
+        end = t if include_end and (k_end < k0 or k_end / self.rate < t) else None
+        if k_end < k0 and end is None:
             return []
-        self._next_row = k_end + 1
-        xs = self.seg(ts)  # (n, N)
-        # V row by row, exactly as V(x): a recording's first and last V are V(0) and V(end).
-        V = np.array([self.system.V(x) for x in xs.T])
-        if isinstance(self.system, LinearSystem):
-            # dV/dt = 2 (P x)' (A x + B u) for every row at once (telemetry only).
-            dV = np.einsum("ij,ij->j", 2.0 * (self.system.P @ xs), self.system.f(xs, self.u))
-        else:
-            dV = np.array([self.system.dVdx(x) @ self.system.f(x, self.u) for x in xs.T])
-        self.telemetry_rows += ts.size
-        return [
-            Out(
-                "obs",
-                "",
-                {
-                    "kind": "plant",
-                    "t": ts.tolist(),
-                    "x": xs.tolist(),
-                    "V": V.tolist(),
-                    "dV": dV.tolist(),
-                    "u": self.u.tolist(),
-                },
-            )
-        ]
+        k1 = self._next_row = max(k_end + 1, k0)
+        self.telemetry_rows += k1 - k0 + (end is not None)
+        return [Out("obs", "", telemetry.body(self.seg, k0, k1, end, self.rate, self.u))]
 
     def _new_segment(self, t: float) -> list[Out]:
         self.seg = seg_all = Segment(t, self.h, self._comps, self.prop.coeffs(self.x, self.u))

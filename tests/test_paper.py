@@ -61,15 +61,20 @@ def test_nonlinear_updates_bound_holds_along_the_run() -> None:
     rows_t, rows_V = [], []
     params: list[tuple[float, float]] = [(0.0, 10.0)]
 
+    from plant.telemetry import expand
+
+    setup = prepare(load_scenario("nonlinear-updates"))
+
     def observe(_role: str, obs: list) -> None:
         for o in obs:
             if o.body["kind"] == "plant":
-                rows_t.extend(o.body["t"])
-                rows_V.extend(o.body["V"])
+                rows = expand(setup.system, o.body)
+                rows_t.extend(rows.t)
+                rows_V.extend(rows.V)
             elif o.body["kind"] == "params":
                 params.append((o.body["t"], o.body["V_s"]))
 
-    summary = simulate(prepare(load_scenario("nonlinear-updates")), observer=observe)
+    summary = simulate(setup, observer=observe)
     t = np.array(rows_t)
     V = np.array(rows_V)
     assert t.size >= 10_000

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from dectrig_net.engine import simulate
 from dectrig_net.scenario import load_scenario
 from dectrig_net.setup import prepare
+from plant.telemetry import expand
 
 BATCH = load_scenario("batch-reactor")
 
@@ -53,11 +54,13 @@ def test_dwell_and_decrease_for_random_initial_states(v: list[float]) -> None:
         ),
     )
     V: list[float] = []
+    setup = prepare(scn, duration=1.0)
 
     def observe(_role: str, obs: list) -> None:
-        V.extend(x for o in obs if o.body["kind"] == "plant" for x in o.body["V"])
+        V.extend(x for o in obs if o.body["kind"] == "plant"
+                 for x in expand(setup.system, o.body).V)
 
-    s = simulate(prepare(scn, duration=1.0), observer=observe)
+    s = simulate(setup, observer=observe)
     for e in s["sensors"]:
         assert np.all(np.diff(e["times"]) >= e["T"] * (1 - 1e-12))
     arr = np.array(V)
@@ -73,14 +76,17 @@ def test_dV_telemetry_is_the_derivative_of_V() -> None:
     V: list[float] = []
     dV: list[float] = []
 
+    setup = prepare(BATCH, duration=0.5)
+
     def observe(_role: str, obs: list) -> None:
         for o in obs:
             if o.body["kind"] == "plant":
-                t.extend(o.body["t"])
-                V.extend(o.body["V"])
-                dV.extend(o.body["dV"])
+                rows = expand(setup.system, o.body)
+                t.extend(rows.t)
+                V.extend(rows.V)
+                dV.extend(rows.dV)
 
-    s = simulate(prepare(BATCH, duration=0.5), observer=observe)
+    s = simulate(setup, observer=observe)
     t_, V_, dV_ = np.array(t), np.array(V), np.array(dV)
     fd = (V_[2:] - V_[:-2]) / (t_[2:] - t_[:-2])
     err = np.abs(fd - dV_[1:-1]) / np.abs(dV_[1:-1])

@@ -276,6 +276,7 @@ def test_rows_sent_equal_rows_recorded(batch: tuple[dict[str, Any], Path]) -> No
     """The networked run is deterministic: the in-memory run sends exactly the same rows."""
     from dectrig_net.cli import _setup
     from dectrig_net.engine import simulate
+    from plant.telemetry import row_count
 
     run, rrd = batch
     sent: dict[str, int] = {}
@@ -288,7 +289,7 @@ def test_rows_sent_equal_rows_recorded(batch: tuple[dict[str, Any], Path]) -> No
             b = o.body
             if b["kind"] == "plant":
                 for e in (schema.V, schema.LOG_V, schema.DV, schema.STATE_X):
-                    sent[e] = sent.get(e, 0) + len(b["t"])
+                    sent[e] = sent.get(e, 0) + row_count(b)
             elif b["kind"] == "tx":
                 for e in (schema.sensor_tx(b["sensor"]), schema.sensor_tx_exact(b["sensor"])):
                     sent[e] = sent.get(e, 0) + 1
@@ -352,6 +353,54 @@ def test_inspect_rejects_missing_and_foreign_files(tmp_path: Path) -> None:
     cp = dectrig("inspect", str(junk), timeout=60)
     assert cp.returncode == 2 and "not a Rerun recording" in cp.stderr
     assert "Traceback" not in cp.stderr
+
+
+@pytest.mark.timeout(120)
+def test_recorded_plant_rows_are_the_plant_rows(tmp_path: Path) -> None:
+    """The plant sends segments and the logger evaluates their rows in its batches
+    (plant/telemetry.py): the recording holds the rows the plant's own evaluation gives,
+    instants (ns), x and V bit for bit, dV/dt to rounding."""
+    import rerun as rr
+
+    from dectrig_net.cli import _setup
+    from dectrig_net.engine import simulate
+    from dectrig_net.transport import decode, encode
+    from plant.telemetry import expand
+    from viz.recorder import Recorder, metadata
+    from viz.sinks import new_recording
+
+    setup = _setup("batch-reactor", None, 1.0)
+    rrd = tmp_path / "rows.rrd"
+    rec = new_recording("rows")
+    rec.set_sinks(rr.FileSink(str(rrd)))
+    r = Recorder(setup)
+    r.log_static(rec, metadata(setup, "rows", "virtual"))
+    ref = []
+
+    def observe(_name: str, outs: list[Any]) -> None:
+        for o in outs:
+            body = decode(encode(o.body))  # as the logger receives it
+            r.add(body)
+            if body["kind"] == "plant":
+                ref.append(expand(setup.system, body))
+            if r.observations % 37 == 0:  # batches of assorted sizes
+                r.flush(rec)
+
+    simulate(setup, observe)
+    r.flush(rec)
+    rec.flush()
+    rec.disconnect()
+    t = np.concatenate([x.t for x in ref])
+    got = load_recording(rrd)
+    cols = {e: got.column(e) for e in (schema.V, schema.STATE_X, schema.DV, schema.LOG_V)}
+    assert t.size > 1000 and all(c is not None and c.t_ns.size == t.size for c in cols.values())
+    for c in cols.values():
+        assert np.array_equal(c.t_ns, np.round(t * 1e9).astype(np.int64))  # type: ignore[union-attr]
+    assert np.array_equal(cols[schema.V].scalars()[:, 0], np.concatenate([x.V for x in ref]))
+    assert np.array_equal(cols[schema.STATE_X].scalars(),
+                          np.concatenate([x.x for x in ref], axis=1).T)
+    np.testing.assert_allclose(cols[schema.DV].scalars()[:, 0],
+                               np.concatenate([x.dV for x in ref]), rtol=1e-12)
 
 
 KILLED_LOGGER = """

@@ -11,6 +11,7 @@ must have recorded.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,7 +22,12 @@ from dectrig_net import topology
 from dectrig_net.scenario import to_toml
 from dectrig_net.setup import Setup
 from dectrig_net.topology import role_names
+from plant import telemetry
+from plant.logic import TELEMETRY_RATE
 from viz import cdf, schema
+
+# The plant's telemetry: one row per instant in each (plant/telemetry.py).
+PLANT_ENTITIES = (schema.V, schema.LOG_V, schema.DV, schema.STATE_X)
 
 
 @dataclass
@@ -94,6 +100,10 @@ class Recorder:
         self.setup = setup
         self.n = setup.n
         self.pending: dict[str, Pending] = {}
+        self.plant_parts: list[telemetry.Part] = []  # plant telemetry not yet evaluated
+        self.plant_pending = 0  # its rows
+        # A body covers one segment at most: more rows than that is malformed.
+        self.max_plant_rows = math.ceil(setup.scenario.run.segment * TELEMETRY_RATE) + 2
         self.observations = 0  # bodies received (what roles count as obs_sent)
         self.rows = 0  # rows recorded (a plant body holds many)
         self.rows_by_entity: dict[str, int] = {}
@@ -212,20 +222,15 @@ class Recorder:
             return
         kind = body.get("kind")
         if kind == "plant":
-            ts = body["t"]
-            xs = np.asarray(body["x"], dtype=float)  # (n, N)
-            # Whole bodies at once: 1 kHz of plant time is the bulk of all rows.
-            # V = 0 only at the origin: floored so that the log stays finite.
-            log_v = np.log10(np.maximum(np.asarray(body["V"], dtype=float), 1e-300))
-            for entity, values in ((schema.V, body["V"]), (schema.LOG_V, log_v),
-                                   (schema.DV, body["dV"]), (schema.STATE_X, list(xs.T))):
-                p = self.pending.setdefault(entity, Pending())
-                p.t.extend(ts)
-                p.scalars.extend(values)
-                self.rows_by_entity[entity] = self.rows_by_entity.get(entity, 0) + len(ts)
-                self.rows += len(ts)
-            if ts:
-                self.t_max = max(self.t_max, float(ts[-1]))
+            # Checked now (a malformed body is counted here), evaluated at the next flush:
+            # the rows of a whole batch at once (plant/telemetry.py).
+            part = telemetry.parse(body, self.setup.system, self.max_plant_rows)
+            self.plant_parts.append(part)
+            self.plant_pending += part.t.size
+            for entity in PLANT_ENTITIES:
+                self.rows_by_entity[entity] = self.rows_by_entity.get(entity, 0) + part.t.size
+            self.rows += len(PLANT_ENTITIES) * part.t.size
+            self.t_max = max(self.t_max, float(part.t[-1]))
         elif kind == "tx":
             i, t = int(body["sensor"]), float(body["t"])
             times = self.tx_times.setdefault(i, [])
@@ -259,9 +264,20 @@ class Recorder:
 
     # -- output --------------------------------------------------------------
     def pending_rows(self) -> int:
-        return sum(len(p.t) for p in self.pending.values())
+        pending = sum(len(p.t) for p in self.pending.values())
+        return len(PLANT_ENTITIES) * self.plant_pending + pending
 
     def flush(self, rec: rr.RecordingStream) -> None:
+        if self.plant_parts:
+            rows = telemetry.evaluate(self.setup.system, self.plant_parts)
+            self.plant_parts, self.plant_pending = [], 0
+            index = [rr.TimeColumn(schema.TIMELINE, duration=rows.t)]  # the same for all four
+            # V = 0 only at the origin: floored so that the log stays finite.
+            log_v = np.log10(np.maximum(rows.V, 1e-300))
+            for entity, values in ((schema.V, rows.V), (schema.LOG_V, log_v),
+                                   (schema.DV, rows.dV), (schema.STATE_X, rows.x.T)):
+                rec.send_columns(entity, indexes=index,
+                                 columns=rr.Scalars.columns(scalars=values))
         for entity, p in self.pending.items():
             if not p.t:
                 continue

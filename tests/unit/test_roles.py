@@ -17,6 +17,7 @@ from dectrig_net.examples import batch_reactor
 from dectrig_net.protocol import Coordinator, Done, Envelope
 from dectrig_net.segments import Segment, node_offsets
 from plant.logic import PlantLogic
+from plant.telemetry import expand
 from sensors.logic import SensorLogic
 
 H = 0.05  # segment length, plant seconds
@@ -229,10 +230,10 @@ def test_plant_telemetry_rows_at_the_telemetry_rate() -> None:
     p.step(0.0, [])
     rows = p.step(H, [])
     (obs,) = [o for o in rows if o.kind == "obs"]
-    np.testing.assert_allclose(obs.body["t"], np.arange(0, 51) / 1000.0, rtol=0, atol=1e-15)
-    x = np.array(obs.body["x"])
-    np.testing.assert_allclose(obs.body["V"], [float(c @ system.P @ c) for c in x.T],
-                               rtol=1e-14)
+    r = expand(system, obs.body)
+    np.testing.assert_allclose(r.t, np.arange(0, 51) / 1000.0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(r.V, [float(c @ system.P @ c) for c in r.x.T], rtol=1e-14)
+    assert p.report()["telemetry_rows"] == 51
 
 
 # --------------------------------------------------------------------------------------
