@@ -16,7 +16,10 @@ file is whole. The recording is finalised on every other way out too:
 
 from __future__ import annotations
 
+import importlib.abc
 import signal
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -264,6 +267,29 @@ class LoggerNode:
         return 0 if problem is None else 1
 
 
+def _import_recording() -> None:
+    """What the logger needs to record (rerun above all: 0.3 s of CPU, seconds on a loaded
+    machine), imported on a thread while the main one connects to zenoh, which is mostly
+    waiting: the roles wait for the logger's ready, so its start is every run's start. The
+    main thread's own imports of these modules wait for this one to finish them."""
+    import viz.blueprint
+    import viz.recorder
+    import viz.sinks  # noqa: F401
+
+
+class _WithoutPandas(importlib.abc.MetaPathFinder):
+    """Makes ``import pandas`` fail in the logger process. pyarrow imports pandas, when it is
+    installed (the 'sweep' extra), on its first conversion of a Python list, to learn whether
+    the list is a pandas object: 0.3 s of CPU at the logger's start, which every run with a
+    logger waits for (the roles start only when the logger is ready). Nothing the logger
+    does needs pandas; pyarrow takes the ImportError as "no pandas"."""
+
+    def find_spec(self, name: str, path: Any = None, target: Any = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError("pandas is not used in the logger process", name=name)
+        return None
+
+
 def run_logger(
     setup: Setup,
     connect: str,
@@ -276,9 +302,12 @@ def run_logger(
 ) -> int:
     """Entry point of ``dectrig logger``: the exit code."""
     install_signal_handlers()
+    if "pandas" not in sys.modules:
+        sys.meta_path.insert(0, _WithoutPandas())
     if record is None and not serve:
         say("dectrig logger: needs --record PATH or --serve")
         return 2
+    threading.Thread(target=_import_recording, name="import-rerun", daemon=True).start()
     try:
         bus = Bus(connect, run_id, name="logger", key=run_key(), direct=direct)
     except TransportError as exc:
