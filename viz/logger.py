@@ -38,6 +38,10 @@ START_TIMEOUT = 60.0  # from the logger's start to the supervisor's ctl/start
 IDLE_TIMEOUT = 60.0  # a running run that sends nothing for this long is given up
 COMPLETE_WAIT = 10.0  # after ctl/finish: how long to wait for missing reports/observations
 FLUSH_EVERY = 0.2  # wall seconds between send_columns batches (live viewers see this lag)
+# ... when nobody watches (a file only): every send_columns call costs the same whatever its
+# rows, and a 10 s batch reactor run made ~950 of them at 0.2 s (0.3 s of the logger's CPU,
+# taken from the roles on a small machine; 0.1 s at 2 s). The file is finalised in full.
+FLUSH_EVERY_FILE = 2.0
 FLUSH_ROWS = 50_000  # ... or sooner when this many rows wait
 BATCH_WAIT = 0.03  # wall seconds between batches of messages while the run goes
 CDF_EVERY = 1.0  # wall seconds between redraws of the D(T, t) panel during the run
@@ -67,6 +71,7 @@ class LoggerNode:
         self.started = False
         self.finalised = False
         self.malformed = 0
+        self.flush_every = FLUSH_EVERY if serve else FLUSH_EVERY_FILE
         # The bus admits only messages sealed with the run's key, so a foreign publisher
         # in the namespace can neither end nor fake the run.
         bus.subscribe("ctl/*")
@@ -151,7 +156,7 @@ class LoggerNode:
             if self.complete() and self.t_end is not None:
                 return self.finalise(None)
             now = time.monotonic()
-            if now - last_flush > FLUSH_EVERY or self.recorder.pending_rows() > FLUSH_ROWS:
+            if now - last_flush > self.flush_every or self.recorder.pending_rows() > FLUSH_ROWS:
                 last_flush = now
                 self.recorder.flush(self.rec)
             if self.recorder.cdf_dirty and now - last_cdf > CDF_EVERY:
