@@ -86,24 +86,47 @@ def children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def process_cpu(stamps: Path) -> dict[str, float]:
+    """CPU seconds of each kind of process of a run (sensors summed), as each stamped it at
+    its exit (``dectrig_net.timings``; a forked child counts from the fork); the launcher's
+    as of its last stamp, when the run's processes are closed."""
+    from dectrig_net import timings
+
+    cpu: dict[str, float] = {}
+    for e in timings.read(str(stamps)):
+        who, value = str(e["who"]), float(e["cpu"])  # type: ignore[arg-type]
+        if e["event"] == "exit":
+            kind = who.split("/")[0]
+            cpu[kind] = cpu.get(kind, 0.0) + value
+        elif who == "launcher":
+            cpu["launcher"] = value
+    return cpu
+
+
 def timed_run(args: list[str], timeout: float = 600.0) -> tuple[float, dict[str, Any]]:
-    """Wall seconds and the summary; the summary gets "_cpu", the run's CPU seconds."""
+    """Wall seconds and the summary; the summary gets "_cpu", the run's CPU seconds, and
+    "_per", those of each kind of process."""
     cmd = [sys.executable, "-m", "dectrig_net", "run", *args, "--json", "--quiet"]
     cpu0 = children_cpu()
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        raise
-    wall = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        stamps = Path(tmp) / "timings.jsonl"
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, start_new_session=True,
+                                env={**os.environ, "DECTRIG_TIMINGS": str(stamps)})
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+            raise
+        wall = time.perf_counter() - t0
+        per = process_cpu(stamps) if stamps.exists() else {}
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {err}")
     summary = json.loads(out)
     summary["_cpu"] = children_cpu() - cpu0
+    summary["_per"] = per
     return wall, summary
 
 
@@ -125,15 +148,18 @@ def main() -> None:
     run_without: list[float] = []
     run_with: list[float] = []
     cpu: dict[bool, list[float]] = {False: [], True: []}
+    per: dict[bool, list[dict[str, float]]] = {False: [], True: []}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(a.repeats):
             w, s = timed_run([*base, "--no-viz"])
             cpu[False].append(s["_cpu"])
+            per[False].append(s["_per"])
             without.append(w)
             run_without.append(float(s["wall_time"]))
             w, s = timed_run([*base, "--record", str(Path(tmp) / f"r{k}.rrd")])
             assert s["recording"]["complete"], s["recording"]
             cpu[True].append(s["_cpu"])
+            per[True].append(s["_per"])
             with_.append(w)
             run_with.append(float(s["wall_time"]))
             print(f"  repeat {k + 1}: command {without[-1]:.2f} s without, {with_[-1]:.2f} s "
@@ -147,6 +173,13 @@ def main() -> None:
     # Less sensitive to other load on the machine than wall time: what the logger costs.
     print(f"  CPU seconds of all the run's processes: {c0:.2f} s without, {c1:.2f} s with the "
           f"logger: ratio {c1 / c0:.3f}")
+    kinds = sorted({k for d in per[True] for k in d}, key=lambda k: (k != "logger", k))
+    if kinds:
+        def med(with_logger: bool, kind: str) -> float:
+            return statistics.median(d.get(kind, 0.0) for d in per[with_logger])
+
+        print("  CPU seconds per process (sensors summed), without / with the logger: "
+              + ", ".join(f"{k} {med(False, k):.2f} / {med(True, k):.2f}" for k in kinds))
     print(f"  target <= 1.10: {'met' if m1 / m0 <= 1.10 else 'NOT met'} (whole command)")
 
 
