@@ -7,9 +7,10 @@ covers (the instants k / rate for k0 <= k < k1, and the end of the run once), no
 themselves: evaluating x, V and dV at every row cost the plant about a tenth of its time,
 on the run's critical path, and 1 kHz of float lists as JSON cost the plant to encode and
 the logger to decode. Whoever wants the rows (the logger, an in-process observer) evaluates
-them here, to the same floats the plant computed before: :func:`expand` does it the way the
-plant did, one body at a time; :func:`evaluate` many bodies at once (the logger's batches),
-with the same operations for x and V, checked against :func:`expand` in the tests.
+them here: x to the floats the plant computed, V as ``system.V`` of each state exactly as
+the plant's report computes V(end). :func:`expand` does it one body at a time, as the plant
+did; :func:`evaluate` many bodies at once (the logger's batches), with the same operations
+for x and V, checked against :func:`expand` in the tests.
 
 A body: ``{"kind": "plant", "seg": Segment.to_wire(), "k": [k0, k1], "end": t | None,
 "rate": rows per second, "u": the input held over the segment}``.
@@ -107,12 +108,19 @@ class Rows:
     dV: Vector  # (N,)
 
 
+def state_V(system: ControlSystem, xs: Matrix) -> Vector:
+    """V at each column of xs, row by row as ``system.V`` of a contiguous vector: exactly
+    as the plant's report computes V(end) from its state, so a recording's last V is
+    V(end). (On the strided columns of xs, BLAS may sum x'Px in another order: 1 ulp.)"""
+    return np.array([system.V(x) for x in np.ascontiguousarray(xs.T)])
+
+
 def expand(system: ControlSystem, b: dict[str, Any] | Part) -> Rows:
-    """One body's rows, computed as the plant computed them before it sent segments."""
+    """One body's rows, computed as the plant computed them before it sent segments (V on
+    contiguous vectors, see :func:`state_V`)."""
     p = b if isinstance(b, Part) else parse(b, system)
     xs = p.seg(p.t)  # (n, N)
-    # V row by row, exactly as V(x): a recording's first and last V are V(0) and V(end).
-    V = np.array([system.V(x) for x in xs.T])
+    V = state_V(system, xs)
     if isinstance(system, LinearSystem):
         dV = np.einsum("ij,ij->j", 2.0 * (system.P @ xs), system.f(xs, p.u))
     else:
@@ -125,8 +133,8 @@ def evaluate(system: ControlSystem, parts: list[Part]) -> Rows:
 
     x is the Clenshaw recurrence of ``numpy.polynomial.chebyshev.chebval`` (what
     ``Segment.__call__`` uses) operation for operation, vectorised over every row of every
-    segment: the same floats. V is ``system.V`` row by row as in :func:`expand`, on vectors
-    laid out alike: the same floats. dV/dt of an LTI system is one matrix product for all
+    segment: the same floats. V is :func:`state_V` as in :func:`expand`: the same floats.
+    dV/dt of an LTI system is one matrix product for all
     rows, equal to :func:`expand` to rounding (a longer product may sum in another order);
     of other systems row by row as in :func:`expand`."""
     if not parts:
@@ -154,12 +162,7 @@ def evaluate(system: ControlSystem, parts: list[Part]) -> Rows:
         c0 = c(nodes - i) - c1
         c1 = tmp + c1 * x2
     xs = np.ascontiguousarray(c0 + c1 * xi)  # (n, N), row-major like chebval's result
-    V = np.array([system.V(x) for x in xs.T])
-    # The plant evaluated V on the columns of each body's (n, N) array: for a one-row body
-    # a contiguous vector, for which BLAS may sum x'Px in another order (1 ulp) than for a
-    # strided one, as every other row is here.
-    for r in np.flatnonzero(counts[which] == 1):
-        V[r] = system.V(xs[:, r].copy())
+    V = state_V(system, xs)
     u = np.stack([p.u for p in parts])  # (B, m)
     if isinstance(system, LinearSystem):
         Bu = (system.B @ u.T)[:, which]

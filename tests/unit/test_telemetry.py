@@ -22,15 +22,16 @@ from plant.telemetry import Rows, evaluate, expand, last_time, parse, row_count
 H = 0.05
 
 
-def plant_bodies(setup: Setup) -> list[dict[str, Any]]:
-    """The plant's telemetry bodies of an in-process run, through the wire's JSON."""
+def plant_bodies(setup: Setup) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The plant's telemetry bodies of an in-process run, through the wire's JSON, and the
+    run's summary."""
     out: list[dict[str, Any]] = []
 
     def observe(name: str, outs: list[Any]) -> None:
         out.extend(decode(encode(o.body)) for o in outs if name == "plant")
 
-    simulate(setup, observe)
-    return out
+    summary = simulate(setup, observe)
+    return out, summary
 
 
 def concat(rows: list[Rows]) -> Rows:
@@ -42,7 +43,21 @@ def concat(rows: list[Rows]) -> Rows:
 def run(request: pytest.FixtureRequest) -> tuple[Setup, list[dict[str, Any]]]:
     name, duration = request.param
     setup = prepare(load_scenario(name), duration=duration)
-    return setup, plant_bodies(setup)
+    return setup, plant_bodies(setup)[0]
+
+
+@pytest.mark.parametrize("name,duration", [("batch-reactor", 10.0), ("batch-reactor", 2.0),
+                                           ("nonlinear-updates", 0.5)])
+def test_the_last_row_is_the_final_state(name: str, duration: float) -> None:
+    """``dectrig inspect`` takes V(end) from the last /V row: it must be the run's V_end
+    exactly (at 10 s the rows' V, computed on strided vectors, used to differ by 1 ulp)."""
+    setup = prepare(load_scenario(name), duration=duration)
+    bodies, summary = plant_bodies(setup)
+    last = expand(setup.system, bodies[-1])
+    assert last.t[-1] == duration
+    assert last.V[-1] == summary["V_end"]
+    parts = [parse(b, setup.system) for b in bodies[-5:]]
+    assert evaluate(setup.system, parts).V[-1] == summary["V_end"]
 
 
 def test_rows_are_every_millisecond_once_and_the_end(run: tuple[Setup, list[Any]]) -> None:
