@@ -16,7 +16,10 @@ file is whole. The recording is finalised on every other way out too:
 
 from __future__ import annotations
 
+import importlib.abc
 import signal
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,6 +38,10 @@ START_TIMEOUT = 60.0  # from the logger's start to the supervisor's ctl/start
 IDLE_TIMEOUT = 60.0  # a running run that sends nothing for this long is given up
 COMPLETE_WAIT = 10.0  # after ctl/finish: how long to wait for missing reports/observations
 FLUSH_EVERY = 0.2  # wall seconds between send_columns batches (live viewers see this lag)
+# ... when nobody watches (a file only): every send_columns call costs the same whatever its
+# rows, and a 10 s batch reactor run made ~950 of them at 0.2 s (0.3 s of the logger's CPU,
+# taken from the roles on a small machine; 0.1 s at 2 s). The file is finalised in full.
+FLUSH_EVERY_FILE = 2.0
 FLUSH_ROWS = 50_000  # ... or sooner when this many rows wait
 BATCH_WAIT = 0.03  # wall seconds between batches of messages while the run goes
 CDF_EVERY = 1.0  # wall seconds between redraws of the D(T, t) panel during the run
@@ -64,6 +71,7 @@ class LoggerNode:
         self.started = False
         self.finalised = False
         self.malformed = 0
+        self.flush_every = FLUSH_EVERY if serve else FLUSH_EVERY_FILE
         # The bus admits only messages sealed with the run's key, so a foreign publisher
         # in the namespace can neither end nor fake the run.
         bus.subscribe("ctl/*")
@@ -148,7 +156,7 @@ class LoggerNode:
             if self.complete() and self.t_end is not None:
                 return self.finalise(None)
             now = time.monotonic()
-            if now - last_flush > FLUSH_EVERY or self.recorder.pending_rows() > FLUSH_ROWS:
+            if now - last_flush > self.flush_every or self.recorder.pending_rows() > FLUSH_ROWS:
                 last_flush = now
                 self.recorder.flush(self.rec)
             if self.recorder.cdf_dirty and now - last_cdf > CDF_EVERY:
@@ -264,6 +272,29 @@ class LoggerNode:
         return 0 if problem is None else 1
 
 
+def _import_recording() -> None:
+    """What the logger needs to record (rerun above all: 0.3 s of CPU, seconds on a loaded
+    machine), imported on a thread while the main one connects to zenoh, which is mostly
+    waiting: the roles wait for the logger's ready, so its start is every run's start. The
+    main thread's own imports of these modules wait for this one to finish them."""
+    import viz.blueprint
+    import viz.recorder
+    import viz.sinks  # noqa: F401
+
+
+class _WithoutPandas(importlib.abc.MetaPathFinder):
+    """Makes ``import pandas`` fail in the logger process. pyarrow imports pandas, when it is
+    installed (the 'sweep' extra), on its first conversion of a Python list, to learn whether
+    the list is a pandas object: 0.3 s of CPU at the logger's start, which every run with a
+    logger waits for (the roles start only when the logger is ready). Nothing the logger
+    does needs pandas; pyarrow takes the ImportError as "no pandas"."""
+
+    def find_spec(self, name: str, path: Any = None, target: Any = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError("pandas is not used in the logger process", name=name)
+        return None
+
+
 def run_logger(
     setup: Setup,
     connect: str,
@@ -276,9 +307,12 @@ def run_logger(
 ) -> int:
     """Entry point of ``dectrig logger``: the exit code."""
     install_signal_handlers()
+    if "pandas" not in sys.modules:
+        sys.meta_path.insert(0, _WithoutPandas())
     if record is None and not serve:
         say("dectrig logger: needs --record PATH or --serve")
         return 2
+    threading.Thread(target=_import_recording, name="import-rerun", daemon=True).start()
     try:
         bus = Bus(connect, run_id, name="logger", key=run_key(), direct=direct)
     except TransportError as exc:
