@@ -127,27 +127,6 @@ def test_human_summary_is_condensed_at_64_sensors() -> None:
 # --------------------------------------------------------------------------------------
 
 SCALE_ARGS = ("oscillators", "--set", "system.count=16", "--duration", "0.3")
-SCALE_PROCS = 35  # router, plant, controller, 32 sensors
-
-
-@pytest.mark.timeout(600)
-def test_virtual_run_at_32_sensors_equals_simulate_and_leaves_nothing() -> None:
-    launcher = start_launcher(*SCALE_ARGS)
-    try:
-        kids = wait_for_children(launcher.pid, SCALE_PROCS, timeout=240.0)
-        out, err = launcher.communicate(timeout=500)
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
-    assert launcher.returncode == 0, err
-    got = json.loads(out)
-    ref = simulate(prepare(oscillators(16), duration=0.3))
-    assert len(got["sensors"]) == 32 and sum(e["transmissions"] for e in ref["sensors"]) > 500
-    assert_same_run(got, ref, tol=INSTANT_TOL)
-    assert [e["times"] for e in got["sensors"]] == [e["times"] for e in ref["sensors"]]
-    assert len(set(kids)) == SCALE_PROCS
-    assert_nothing_left(list(kids), run_id_of(kids), timeout=15.0)
 
 
 def _virtual_run_equals_simulate(count: int, duration: float) -> dict[str, Any]:
@@ -173,6 +152,12 @@ def _virtual_run_equals_simulate(count: int, duration: float) -> dict[str, Any]:
     assert len(set(kids)) == procs
     assert_nothing_left(list(kids), run_id_of(kids), timeout=15.0)
     return got
+
+
+@pytest.mark.timeout(600)
+def test_virtual_run_at_32_sensors_equals_simulate_and_leaves_nothing() -> None:
+    got = _virtual_run_equals_simulate(16, 0.3)
+    assert sum(e["transmissions"] for e in got["sensors"]) > 500
 
 
 @pytest.mark.timeout(900)
