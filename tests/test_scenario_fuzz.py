@@ -29,6 +29,7 @@ from dectrig_net.scenario import (
     loads_scenario,
     to_toml,
 )
+from dectrig_net.scenario.write import toml_string
 
 FUZZ = settings(
     max_examples=200,
@@ -75,22 +76,6 @@ class Raw:
     text: str
 
 
-def _string(text: str) -> str:
-    out = []
-    for ch in text:
-        if ch == '"':
-            out.append('\\"')
-        elif ch == "\\":
-            out.append("\\\\")
-        elif ch.isprintable():
-            out.append(ch)
-        elif ord(ch) <= 0xFFFF:
-            out.append(f"\\u{ord(ch):04X}")
-        else:
-            out.append(f"\\U{ord(ch):08X}")
-    return '"' + "".join(out) + '"'
-
-
 def _value(value: object) -> str:
     if isinstance(value, Raw):
         return value.text
@@ -105,19 +90,19 @@ def _value(value: object) -> str:
             return "inf" if value > 0 else "-inf"
         return repr(value)
     if isinstance(value, str):
-        return _string(value)
+        return toml_string(value)
     if isinstance(value, dt.date | dt.time):
         return value.isoformat()
     if isinstance(value, list):
         return "[" + ", ".join(_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{ " + ", ".join(f"{_string(k)} = {_value(v)}" for k, v in value.items()) + " }"
+        return "{ " + ", ".join(f"{toml_string(k)} = {_value(v)}" for k, v in value.items()) + " }"
     raise TypeError(type(value))
 
 
 def _dumps(doc: dict[str, object]) -> str:
     """One ``key = value`` line per top-level key; tables become inline tables."""
-    return "".join(f"{_string(k)} = {_value(v)}\n" for k, v in doc.items())
+    return "".join(f"{toml_string(k)} = {_value(v)}\n" for k, v in doc.items())
 
 
 # --------------------------------------------------------------------------------------
@@ -240,6 +225,13 @@ def test_random_bytes_as_a_file(data: bytes) -> None:
             _assert_one_line(exc)
 
 
+def _corrupted(text: str, where: int, junk: bytes) -> bytes:
+    """The document's bytes with ``junk`` written over them at ``where`` (mod its length)."""
+    data = text.encode()
+    where %= len(data)
+    return data[:where] + junk + data[where + len(junk) :]
+
+
 @FUZZ
 @given(
     st.sampled_from(BASES).map(_dumps),
@@ -247,9 +239,7 @@ def test_random_bytes_as_a_file(data: bytes) -> None:
     st.binary(min_size=1, max_size=8),
 )
 def test_byte_level_corruption(text: str, where: int, junk: bytes) -> None:
-    data = text.encode()
-    where %= len(data)
-    corrupted = data[:where] + junk + data[where + len(junk) :]
+    corrupted = _corrupted(text, where, junk)
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "corrupt.toml"
         path.write_bytes(corrupted)
@@ -281,9 +271,7 @@ def test_cli_output_of_a_corrupted_file_is_one_error_line(
 ) -> None:
     """What the user sees: ``dectrig show FILE`` prints the scenario, or exactly one
     ``error:`` line on stderr and nothing on stdout, exit 2 (in-process, as typer runs it)."""
-    data = text.encode()
-    where %= len(data)
-    corrupted = data[:where] + junk + data[where + len(junk) :]
+    corrupted = _corrupted(text, where, junk)
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "corrupt.toml"
         path.write_bytes(corrupted)
