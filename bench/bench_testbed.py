@@ -94,6 +94,15 @@ def raw_pong(mode: str, endpoint: str, count: int, express: bool = True) -> None
         del sub
 
 
+def wait_for(matched: Callable[[], bool], what: str, timeout: float = 30.0) -> None:
+    """Until the far end's subscriber is known (a put before that goes nowhere)."""
+    deadline = time.monotonic() + timeout
+    while not matched():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{what} did not come up within {timeout:.0f} s")
+        time.sleep(0.01)
+
+
 def raw_one_way(mode: str, pings: int, express: bool = True) -> dict[str, float]:
     """Half the round trip of a minimal zenoh ping-pong between two processes, as peers
     (direct link, the router only for discovery) or as clients through the router;
@@ -120,11 +129,7 @@ def raw_one_way(mode: str, pings: int, express: bool = True) -> dict[str, float]
 
             sub = s.declare_subscriber(PONG_KEY, on_pong)
             pub = s.declare_publisher(PING_KEY, express=express)
-            deadline = time.monotonic() + 30.0
-            while not pub.matching_status.matching:
-                if time.monotonic() > deadline:
-                    raise RuntimeError("the pong process did not come up within 30 s")
-                time.sleep(0.01)
+            wait_for(lambda: pub.matching_status.matching, "the pong process")
             time.sleep(0.3)  # and its publisher's route back to us
             rtts = ping_loop(lambda: pub.put(b"x" * 64), got, at, pings)
             del sub
@@ -179,11 +184,7 @@ def raw_cpu_per_message(messages: int, gap: float = 0.001) -> dict[str, float]:
         time.sleep(0.5)
         with zenoh.open(raw_config("peer", [], [endpoint])) as s:
             pub = s.declare_publisher(STREAM_KEY, express=True)
-            deadline = time.monotonic() + 30.0
-            while not pub.matching_status.matching:
-                if time.monotonic() > deadline:
-                    raise RuntimeError("the sink process did not come up within 30 s")
-                time.sleep(0.01)
+            wait_for(lambda: pub.matching_status.matching, "the sink process")
             payload = b"x" * 300
             for _ in range(WARMUP):
                 pub.put(payload)
@@ -285,11 +286,7 @@ def bus_one_way(pings: int) -> dict[str, float]:
             got.set()
 
         bus.subscribe(PONG_KEY, on_pong)
-        deadline = time.monotonic() + 30.0
-        while not bus.matched(PING_KEY):
-            if time.monotonic() > deadline:
-                raise RuntimeError("the pong process did not come up within 30 s")
-            time.sleep(0.01)
+        wait_for(lambda: bus.matched(PING_KEY), "the pong process")
         time.sleep(0.3)
         body = {"x": "y" * 40}  # about 64 bytes of JSON, as the raw ping
         b = bus

@@ -196,7 +196,7 @@ def format_human(s: dict[str, Any]) -> str:
         line = (f"\ncoordination: {coord.get('rounds', 0)} rounds, "
                 f"{coord.get('messages', 0)} messages")
         if coord.get("published"):
-            tx = sum(len(e.get("times", [])) for e in s.get("sensors", []))
+            tx = sum(e["transmissions"] for e in s.get("sensors", []))
             per = f" ({coord['published'] / tx:.1f} per transmission)" if tx else ""
             line += f"; {coord['published']} messages on the wire{per}"
         lines.append(line)
