@@ -22,7 +22,9 @@ In one invocation it
 3. runs it in real time and prints p50 / p99 of the delay from each ideal
    trigger instant to the actual send (target p99 <= 5 L_peer), and of the
    actuation delay, a sensor's send to the plant applying the resulting input,
-   two hops (target p50 <= 4 L_peer), as the roles measured them.
+   two hops (target p50 <= 4 L_peer), as the roles measured them;
+4. where SCHED_FIFO is permitted, does 2 and 3 again with ``--rt-priority 1``, against
+   L measured with both ends of the plain ping-pong under SCHED_FIFO as well.
 
     .venv/bin/python bench/bench_testbed.py [--duration 10] [--rt-duration 5] [--pings 500]
 """
@@ -103,41 +105,56 @@ def wait_for(matched: Callable[[], bool], what: str, timeout: float = 30.0) -> N
         time.sleep(0.01)
 
 
-def raw_one_way(mode: str, pings: int, express: bool = True) -> dict[str, float]:
-    """Half the round trip of a minimal zenoh ping-pong between two processes, as peers
-    (direct link, the router only for discovery) or as clients through the router;
-    ``express``: each message sent at once, or through zenoh's batching queue."""
+def raw_ping(mode: str, endpoint: str, pings: int, express: bool) -> None:
+    """The near end: ping, time the pongs, print the round trips' summary as JSON."""
     import zenoh
 
+    listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
+    with zenoh.open(raw_config(mode, listen, [endpoint])) as s:
+        got = threading.Event()
+        at = [0.0]
+
+        def on_pong(_sample: Any) -> None:
+            at[0] = time.perf_counter()
+            got.set()
+
+        sub = s.declare_subscriber(PONG_KEY, on_pong)
+        pub = s.declare_publisher(PING_KEY, express=express)
+        wait_for(lambda: pub.matching_status.matching, "the pong process")
+        time.sleep(0.3)  # and its publisher's route back to us
+        rtts = ping_loop(lambda: pub.put(b"x" * 64), got, at, pings)
+        del sub
+    print(json.dumps(summarize_rtts(rtts)), flush=True)
+
+
+def raw_one_way(mode: str, pings: int, express: bool = True,
+                rt_priority: int = 0) -> dict[str, float]:
+    """Half the round trip of a minimal zenoh ping-pong between two processes, as peers
+    (direct link, the router only for discovery) or as clients through the router;
+    ``express``: each message sent at once, or through zenoh's batching queue;
+    ``rt_priority``: both ends under SCHED_FIFO, as ``dectrig run --rt-priority`` puts
+    the roles (the router, as the run's, under the normal policy)."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     here = [sys.executable, __file__]
     router = subprocess.Popen([*here, "--raw-router", str(port)])
-    far = None
+    rt = [f"--rt={rt_priority}"]
+    far = ping = None
     try:
         time.sleep(0.5)
-        far = subprocess.Popen([*here, "--raw-pong", mode, endpoint, str(pings + WARMUP),
+        far = subprocess.Popen([*here, *rt, "--raw-pong", mode, endpoint, str(pings + WARMUP),
                                 str(int(express))])
-        listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
-        with zenoh.open(raw_config(mode, listen, [endpoint])) as s:
-            got = threading.Event()
-            at = [0.0]
-
-            def on_pong(_sample: Any) -> None:
-                at[0] = time.perf_counter()
-                got.set()
-
-            sub = s.declare_subscriber(PONG_KEY, on_pong)
-            pub = s.declare_publisher(PING_KEY, express=express)
-            wait_for(lambda: pub.matching_status.matching, "the pong process")
-            time.sleep(0.3)  # and its publisher's route back to us
-            rtts = ping_loop(lambda: pub.put(b"x" * 64), got, at, pings)
-            del sub
-        return summarize_rtts(rtts)
+        ping = subprocess.Popen([*here, *rt, "--raw-ping", mode, endpoint, str(pings),
+                                 str(int(express))], stdout=subprocess.PIPE, text=True)
+        out, _ = ping.communicate(timeout=120)
+        if ping.returncode != 0:
+            raise RuntimeError(f"the ping process failed ({ping.returncode})")
+        return dict(json.loads(out))
     finally:
-        for p in (far, router):
-            if p is not None:
+        for p in (ping, far, router):
+            if p is not None and p.poll() is None:
                 p.kill()
+            if p is not None:
                 p.wait()
 
 
@@ -197,7 +214,7 @@ def raw_cpu_per_message(messages: int, gap: float = 0.001) -> dict[str, float]:
             for _ in range(messages):
                 time.sleep(gap)
             pacing = cpu_seconds() - c1
-            out, _ = sink.communicate(timeout=60)
+            out, _ = sink.communicate(timeout=150)
         got = json.loads(out)
         if got["cpu"] is None:
             raise RuntimeError(f"the sink received {got['received']} of the messages")
@@ -324,6 +341,43 @@ def networked(*args: str) -> tuple[dict[str, Any], float, float]:
     return json.loads(proc.stdout), total, cpu
 
 
+def print_realtime(rt: dict[str, Any], L_peer: float) -> None:
+    """The real-time run's delays against L_peer, as the roles measured them."""
+    print(f"  transmissions {sum(s['transmissions'] for s in rt['sensors'])}")
+    delays = rt.get("delays", {})
+    rows = {
+        "send_delay": ("ideal trigger instant -> send", "p99", 5),
+        "actuation_delay": ("sensor send -> input applied", "p50", 4),
+    }
+    for kind, (label, q, target) in rows.items():
+        d = delays.get(kind)
+        if d is None:
+            print(f"  {label:<32} not reported")
+            continue
+        print(
+            f"  {label:<32} p50 {1e3 * d['p50']:7.3f} ms ({d['p50'] / L_peer:5.2f} L)   "
+            f"p99 {1e3 * d['p99']:7.3f} ms ({d['p99'] / L_peer:5.2f} L)   "
+            f"max {1e3 * d['max']:7.3f} ms   (n = {d['n']}; target {q} <= {target} L_peer)"
+        )
+    known, late = delays.get("send_delay_known"), delays.get("sensed_late")
+    if known is not None or late is not None:
+        n_all = (known or {}).get("n", 0) + (late or {}).get("n", 0)
+        print(f"  of the sends, {(known or {}).get('n', 0)} of {n_all} had their instant known "
+              "in time (wake-up and publication)"
+              + (f": p50 {1e3 * known['p50']:.3f} ms, p99 {1e3 * known['p99']:.3f} ms"
+                 if known else ""))
+        if late is not None:
+            print(f"  {late['n']} learned of it only from a segment that came after it, "
+                  f"p50 {1e3 * late['p50']:.3f} ms, p99 {1e3 * late['p99']:.3f} ms late "
+                  "(an input changed the trajectory; its segment had to travel)")
+    for name, link in sorted(rt["links"].items()):
+        if "transport_mean" in link:
+            print(
+                f"  transport {name:<26} mean {1e3 * link['transport_mean']:6.3f} ms"
+                f"   max {1e3 * link['transport_max']:6.3f} ms"
+            )
+
+
 def latencies(pings: int) -> dict[str, dict[str, float]]:
     return {
         "peer express": raw_one_way("peer", pings),
@@ -334,6 +388,14 @@ def latencies(pings: int) -> dict[str, dict[str, float]]:
 
 
 def main() -> None:
+    # a baseline process under SCHED_FIFO (raw_one_way), before zenoh makes its threads
+    if sys.argv[1:2] and sys.argv[1].startswith("--rt="):
+        from dectrig_net.sched import set_rt_priority
+
+        set_rt_priority(int(sys.argv.pop(1).split("=", 1)[1]))
+    if sys.argv[1:2] == ["--raw-ping"]:
+        raw_ping(sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5] == "1")
+        return
     if sys.argv[1:2] == ["--raw-router"]:
         raw_router(int(sys.argv[2]))
         return
@@ -425,43 +487,50 @@ def main() -> None:
         f"\nreal time, speed {args.speed}, {args.rt_duration} s "
         f"(wall with start-up {rt_total:.2f} s):"
     )
-    print(f"  transmissions {sum(s['transmissions'] for s in rt['sensors'])}")
-    delays = rt.get("delays", {})
-    rows = {
-        "send_delay": ("ideal trigger instant -> send", "p99", 5),
-        "actuation_delay": ("sensor send -> input applied", "p50", 4),
-    }
-    for kind, (label, q, target) in rows.items():
-        d = delays.get(kind)
-        if d is None:
-            print(f"  {label:<32} not reported")
-            continue
-        print(
-            f"  {label:<32} p50 {1e3 * d['p50']:7.3f} ms ({d['p50'] / L['peer']:5.2f} L)   "
-            f"p99 {1e3 * d['p99']:7.3f} ms ({d['p99'] / L['peer']:5.2f} L)   "
-            f"max {1e3 * d['max']:7.3f} ms   (n = {d['n']}; target {q} <= {target} L_peer)"
-        )
-    known, late = delays.get("send_delay_known"), delays.get("sensed_late")
-    if known is not None or late is not None:
-        n_all = (known or {}).get("n", 0) + (late or {}).get("n", 0)
-        print(f"  of the sends, {(known or {}).get('n', 0)} of {n_all} had their instant known "
-              "in time (wake-up and publication)"
-              + (f": p50 {1e3 * known['p50']:.3f} ms, p99 {1e3 * known['p99']:.3f} ms"
-                 if known else ""))
-        if late is not None:
-            print(f"  {late['n']} learned of it only from a segment that came after it, "
-                  f"p50 {1e3 * late['p50']:.3f} ms, p99 {1e3 * late['p99']:.3f} ms late "
-                  "(an input changed the trajectory; its segment had to travel)")
-    for name, link in sorted(rt["links"].items()):
-        if "transport_mean" in link:
-            print(
-                f"  transport {name:<26} mean {1e3 * link['transport_mean']:6.3f} ms"
-                f"   max {1e3 * link['transport_max']:6.3f} ms"
-            )
+    print_realtime(rt, L["peer"])
     # added last, so that the lines above keep their places
     owall = float(open_run["wall_time"])
     print(f"\nvirtual time as above with --no-access: wall {owall:.2f} s "
           f"(the run with access control takes {wall / owall:.2f} x that)")
+    rt_priority_runs(args, tx, wall)
+
+
+def rt_priority_runs(args: argparse.Namespace, tx: int, wall: float) -> None:
+    """The same runs with ``--rt-priority 1`` (the roles under SCHED_FIFO), each against
+    the plain zenoh ping-pong measured with both ends under SCHED_FIFO too: the roles'
+    priority also speeds zenoh's own threads, and the baseline must get the same help."""
+    from dectrig_net.sched import SchedError, check_rt_priority
+
+    try:
+        check_rt_priority(1)
+    except SchedError as exc:
+        print(f"\n--rt-priority runs skipped: {exc}")
+        return
+    prio = ("--rt-priority", "1")
+    before = {"peer": raw_one_way("peer", args.pings, rt_priority=1),
+              "router": raw_one_way("client", args.pings, rt_priority=1)}
+    virt, total, cpu = networked("--duration", str(args.duration), *prio)
+    rt, rt_total, _ = networked("--clock", "realtime", "--speed", str(args.speed),
+                                "--duration", str(args.rt_duration), *prio)
+    after = {"peer": raw_one_way("peer", args.pings, rt_priority=1),
+             "router": raw_one_way("client", args.pings, rt_priority=1)}
+    L = {k: 0.5 * (before[k]["p50"] + after[k]["p50"]) for k in before}
+    print("\nwith --rt-priority 1 (the roles under SCHED_FIFO); L measured with both ends of "
+          "the plain zenoh ping-pong under SCHED_FIFO, before and after:")
+    for k in L:
+        print(f"  L_{k:<6} p50 {1e6 * before[k]['p50']:7.1f} / {1e6 * after[k]['p50']:7.1f} us"
+              f"   p99 {1e6 * before[k]['p99']:7.1f} / {1e6 * after[k]['p99']:7.1f} us")
+    vwall = float(virt["wall_time"])
+    vtx = sum(s["transmissions"] for s in virt["sensors"])
+    print(f"  virtual time: wall {vwall:.2f} s (with start-up {total:.2f} s; "
+          f"{wall / vwall:.2f} x faster than under the normal policy), "
+          f"plant s per wall s {args.duration / vwall:.3f}, CPU {1e3 * cpu / vtx:.2f} ms per tx")
+    for k in L:
+        print(f"  wall / (tx x 3 x L_{k:<6})     {vwall / (vtx * 3 * L[k]):8.2f}  "
+              f"(L = {1e6 * L[k]:.1f} us, under SCHED_FIFO; target <= 3 against the lower)")
+    print(f"real time with --rt-priority 1, speed {args.speed}, {args.rt_duration} s "
+          f"(wall with start-up {rt_total:.2f} s):")
+    print_realtime(rt, L["peer"])
 
 
 if __name__ == "__main__":

@@ -69,6 +69,24 @@ DirectOpt = Annotated[
         "processes on one host; `dectrig run` uses it.",
     ),
 ]
+RtPriorityOpt = Annotated[
+    int,
+    typer.Option(
+        "--rt-priority",
+        help="Run the roles (plant, controller, sensors) under SCHED_FIFO at this priority "
+        "(1-99), so that a woken role runs at once, ahead of other processes: lower and "
+        "steadier latencies. Needs CAP_SYS_NICE or `ulimit -r`; 0: the normal policy.",
+    ),
+]
+
+
+def _check_rt_priority(priority: int) -> None:
+    from dectrig_net.sched import SchedError, check_rt_priority
+
+    try:
+        check_rt_priority(priority)
+    except SchedError as exc:
+        raise fail(str(exc)) from None
 
 
 def _check_fault_options(lease: float, on_fault: str = "stop") -> None:
@@ -437,6 +455,7 @@ def run(
     set_: SetOpt = None,
     on_fault: OnFaultOpt = "stop",
     lease: LeaseOpt = DEFAULT_LEASE,
+    rt_priority: RtPriorityOpt = 0,
     web_port: Annotated[
         int | None,
         typer.Option(
@@ -479,6 +498,7 @@ def run(
     except TransportError as exc:
         raise fail(f"--listen: {exc}") from None
     _check_fault_options(lease, on_fault)
+    _check_rt_priority(rt_priority)
     if web_port is not None:
         if not 1 <= web_port <= 65535:
             raise fail(f"--web-port: expected a TCP port in [1, 65535], got {web_port}")
@@ -526,6 +546,7 @@ def run(
         logger_args=logger_args,
         on_fault=on_fault,
         lease=lease,
+        rt_priority=rt_priority,
         viewer_argv=viewer_argv,
         on_router=None if quiet else _announce_run,
         **({} if run_id is None else {"run_id": run_id}),
@@ -592,15 +613,17 @@ def router(
 
 
 def _role(
-    setup: Any, name: str, connect: str, run_id: str, lease: float, direct: bool
+    setup: Any, name: str, connect: str, run_id: str, lease: float, direct: bool,
+    rt_priority: int,
 ) -> None:
     from dectrig_net.rolenode import run_role
     from dectrig_net.timings import mark
 
     _check_connection(connect, run_id)
     _check_fault_options(lease)
+    _check_rt_priority(rt_priority)
     mark("setup", name)
-    raise typer.Exit(run_role(setup, name, connect, run_id, lease, direct))
+    raise typer.Exit(run_role(setup, name, connect, run_id, lease, direct, rt_priority))
 
 
 @app.command()
@@ -612,9 +635,11 @@ def plant(
     duration: DurationOpt = None,
     lease: LeaseOpt = DEFAULT_LEASE,
     direct: DirectOpt = False,
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """The plant process."""
-    _role(_setup(scenario, seed, duration), "plant", connect, run_id, lease, direct)
+    _role(_setup(scenario, seed, duration), "plant", connect, run_id, lease, direct,
+          rt_priority)
 
 
 @app.command()
@@ -626,9 +651,11 @@ def controller(
     duration: DurationOpt = None,
     lease: LeaseOpt = DEFAULT_LEASE,
     direct: DirectOpt = False,
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """The controller process."""
-    _role(_setup(scenario, seed, duration), "controller", connect, run_id, lease, direct)
+    _role(_setup(scenario, seed, duration), "controller", connect, run_id, lease, direct,
+          rt_priority)
 
 
 @app.command()
@@ -641,12 +668,13 @@ def sensor(
     duration: DurationOpt = None,
     lease: LeaseOpt = DEFAULT_LEASE,
     direct: DirectOpt = False,
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """One sensor process."""
     setup = _setup(scenario, seed, duration)
     if not 1 <= index <= setup.n:
         raise fail(f"--index: expected 1..{setup.n}, got {index}")
-    _role(setup, sensor_name(index), connect, run_id, lease, direct)
+    _role(setup, sensor_name(index), connect, run_id, lease, direct, rt_priority)
 
 
 @app.command()

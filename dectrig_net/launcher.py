@@ -368,6 +368,8 @@ class Launch:
     # Direct peer links (one hop) or everything through the router; None: decided by
     # the number of roles (see direct_links).
     direct: bool | None = None
+    # SCHED_FIFO priority of the role processes (dectrig_net.sched); 0: the default policy.
+    rt_priority: int = 0
 
     @property
     def _direct(self) -> bool:
@@ -388,7 +390,7 @@ class Launch:
 
     def _role_main(self, name: str, endpoint: str) -> Callable[[], int]:
         return lambda: run_role(self.setup, name, endpoint, self.run_id, self.lease,
-                                direct=self._direct)
+                                direct=self._direct, rt_priority=self.rt_priority)
 
     def _logger_main(self, endpoint: str) -> Callable[[], int]:
         def main() -> int:
@@ -450,6 +452,8 @@ class Launch:
                     else:
                         argv = cli_command(name, *common, "--connect", endpoint)
                     argv += ["--lease", repr(self.lease)]
+                    if self.rt_priority:
+                        argv += ["--rt-priority", str(self.rt_priority)]
                     if fork:
                         # the child has this very Setup: no scenario file, no design to redo
                         self.group.fork(name, argv, self._role_main(name, endpoint))
@@ -473,6 +477,8 @@ class Launch:
                     direct=self._direct,
                 )
                 mark("supervised", "launcher")
+                if self.rt_priority:
+                    self.summary["rt_priority"] = self.rt_priority
                 return self.summary
             finally:
                 self.group.close(["logger", *names, "router", "viewer"])

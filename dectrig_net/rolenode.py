@@ -34,6 +34,7 @@ from dectrig_net.faults import (
     step_timeout,
 )
 from dectrig_net.protocol import Envelope, Grant, Out, passed_on
+from dectrig_net.sched import SchedError, set_rt_priority
 from dectrig_net.setup import Setup, make_runner
 from dectrig_net.stats import DelayHistogram
 from dectrig_net.topology import destinations as _destinations
@@ -581,9 +582,16 @@ def run_role(
     run_id: str,
     lease: float = DEFAULT_LEASE,
     direct: bool = False,
+    rt_priority: int = 0,
 ) -> int:
     """Entry point of ``dectrig plant|controller|sensor``."""
     install_signal_handlers()
+    try:
+        # before the session: zenoh's threads, made by this one, inherit the policy
+        set_rt_priority(rt_priority)
+    except SchedError as exc:
+        say(f"dectrig {name}: {exc}")
+        return 2
     try:
         bus = Bus(connect, run_id, name=name, key=run_key(),
                   lease_ms=round(1000 * lease), direct=direct)

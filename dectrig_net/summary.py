@@ -10,7 +10,8 @@ apply: ``updates`` (Theorem 3), ``lost`` (roles lost mid-run), ``malformed`` (ne
 runs: rejected messages per role), ``delays`` (real time: trigger to send, split into
 ``send_delay_known`` and ``sensed_late`` (see ``RoleNode._note_delays``), send to actuation,
 ``step_lag``: each step after its due instant), ``lag`` (real time: ``delays.step_lag``, how far
-behind the wall clock the run fell) and ``recording`` (the logger's report). Times are plant
+behind the wall clock the run fell), ``rt_priority`` (the roles ran under SCHED_FIFO at it,
+``dectrig_net.sched``) and ``recording`` (the logger's report). Times are plant
 seconds unless named otherwise.
 """
 
@@ -151,7 +152,8 @@ def _sensor_link_key(name: str) -> tuple[str, int]:
 def format_human(s: dict[str, Any]) -> str:
     lines = [
         f"scenario {s['scenario']}  trigger {s['trigger']}  clock {s.get('clock', '?')}  "
-        f"seed {s.get('seed', 0)}  duration {s['duration']} s",
+        f"seed {s.get('seed', 0)}  duration {s['duration']} s"
+        + (f"  rt-priority {s['rt_priority']}" if s.get("rt_priority") else ""),
         "",
         f"{'sensor':>6} {'w':>9} {'T [ms]':>8} {'tx':>6} {'min [ms]':>9} {'mean [ms]':>10}"
         f" {'T/mean':>7}",

@@ -653,3 +653,45 @@ def test_forked_and_spawned_roles_give_the_same_run(tmp_path: Path) -> None:
     assert [s["times"] for s in forked["sensors"]] == [s["times"] for s in spawned["sensors"]]
     assert forked["V_end"] == spawned["V_end"]
     assert_same_run(forked, simulated("batch-reactor", 1.0), tol=INSTANT_TOL)
+
+
+@pytest.mark.timeout(300)
+def test_rt_priority_puts_the_roles_and_only_them_under_sched_fifo() -> None:
+    """``--rt-priority``: every role (and so its zenoh threads) runs under SCHED_FIFO, the
+    router does not, and the run is still ``simulate`` bit for bit. Where this machine
+    does not permit SCHED_FIFO, the run is refused before anything starts."""
+    from dectrig_net.sched import SchedError, check_rt_priority
+
+    try:
+        check_rt_priority(1)
+    except SchedError:
+        res = subprocess.run(cli("run", "batch-reactor", "--rt-priority", "1", "--no-viz"),
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2
+        assert "--rt-priority 1: not permitted" in res.stderr
+        return
+    launcher = start_launcher("batch-reactor", "--rt-priority", "1")
+    policies: dict[str, int] = {}
+    try:
+        kids = wait_for_children(launcher.pid, BATCH_PROCS)
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            # a role sets its policy as it starts: poll until every one has, or it ended
+            with contextlib.suppress(ProcessLookupError):
+                policies = {role_of(c): os.sched_getscheduler(p) for p, c in kids.items()}
+            if all(v == os.SCHED_FIFO for k, v in policies.items() if k != "router"):
+                break
+            time.sleep(0.02)
+        out, err = launcher.communicate(timeout=240)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, err
+    assert policies.pop("router") == os.SCHED_OTHER
+    assert sorted(policies) == ["controller", "plant", *(f"sensor/{i}" for i in range(1, 5))]
+    assert set(policies.values()) == {os.SCHED_FIFO}, policies
+    got = json.loads(out)
+    assert got["rt_priority"] == 1
+    assert_same_run(got, simulated("batch-reactor", None), tol=INSTANT_TOL)
+    assert_nothing_left(list(kids), run_id_of(kids))
