@@ -492,13 +492,14 @@ def main() -> None:
     owall = float(open_run["wall_time"])
     print(f"\nvirtual time as above with --no-access: wall {owall:.2f} s "
           f"(the run with access control takes {wall / owall:.2f} x that)")
-    rt_priority_runs(args, tx, wall)
+    rt_priority_runs(args, wall, L["peer"])
 
 
-def rt_priority_runs(args: argparse.Namespace, tx: int, wall: float) -> None:
-    """The same runs with ``--rt-priority 1`` (the roles under SCHED_FIFO), each against
-    the plain zenoh ping-pong measured with both ends under SCHED_FIFO too: the roles'
-    priority also speeds zenoh's own threads, and the baseline must get the same help."""
+def rt_priority_runs(args: argparse.Namespace, wall: float, L_normal: float) -> None:
+    """The same runs with ``--rt-priority 1`` (the roles under SCHED_FIFO). The plain
+    zenoh ping-pong is measured with both ends under SCHED_FIFO too, since the roles'
+    priority also reaches zenoh's own threads; the targets hold the runs to the lower
+    L_peer of the two policies (a lone ping-pong is slower under SCHED_FIFO)."""
     from dectrig_net.sched import SchedError, check_rt_priority
 
     try:
@@ -515,9 +516,11 @@ def rt_priority_runs(args: argparse.Namespace, tx: int, wall: float) -> None:
     after = {"peer": raw_one_way("peer", args.pings, rt_priority=1),
              "router": raw_one_way("client", args.pings, rt_priority=1)}
     L = {k: 0.5 * (before[k]["p50"] + after[k]["p50"]) for k in before}
+    # the target holds the run to the best plain zenoh does, under either policy
+    L["lowest"] = min(L["peer"], L_normal)
     print("\nwith --rt-priority 1 (the roles under SCHED_FIFO); L measured with both ends of "
           "the plain zenoh ping-pong under SCHED_FIFO, before and after:")
-    for k in L:
+    for k in ("peer", "router"):
         print(f"  L_{k:<6} p50 {1e6 * before[k]['p50']:7.1f} / {1e6 * after[k]['p50']:7.1f} us"
               f"   p99 {1e6 * before[k]['p99']:7.1f} / {1e6 * after[k]['p99']:7.1f} us")
     vwall = float(virt["wall_time"])
@@ -525,12 +528,13 @@ def rt_priority_runs(args: argparse.Namespace, tx: int, wall: float) -> None:
     print(f"  virtual time: wall {vwall:.2f} s (with start-up {total:.2f} s; "
           f"{wall / vwall:.2f} x faster than under the normal policy), "
           f"plant s per wall s {args.duration / vwall:.3f}, CPU {1e3 * cpu / vtx:.2f} ms per tx")
+    print(f"  L_lowest = the lower L_peer of the two policies, {1e6 * L['lowest']:.1f} us")
     for k in L:
         print(f"  wall / (tx x 3 x L_{k:<6})     {vwall / (vtx * 3 * L[k]):8.2f}  "
-              f"(L = {1e6 * L[k]:.1f} us, under SCHED_FIFO; target <= 3 against the lower)")
+              f"(L = {1e6 * L[k]:.1f} us; target <= 3 against L_lowest)")
     print(f"real time with --rt-priority 1, speed {args.speed}, {args.rt_duration} s "
-          f"(wall with start-up {rt_total:.2f} s):")
-    print_realtime(rt, L["peer"])
+          f"(wall with start-up {rt_total:.2f} s; L here is L_lowest):")
+    print_realtime(rt, L["lowest"])
 
 
 if __name__ == "__main__":
