@@ -66,6 +66,11 @@ from dectrig_net.wire import (
 SUPERVISOR_CONTROL = ("ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort")
 OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
+# Real time: the last stretch before a due step is waited out awake, not asleep. A timer
+# wake-up on this two-core VM came 155 us late at the median and 1.2 ms at p99 (an idle
+# virtual CPU has to be woken by the host); spinning 0.3 ms before each step costs a
+# sensor about 4 % of a core at batch-reactor's rate of events.
+SPIN_BEFORE = 0.0003  # wall seconds
 
 
 def destinations(setup: Setup, name: str) -> list[str]:
@@ -529,10 +534,23 @@ class RoleNode:
                     continue
                 self._telemetry([])  # a batch waiting too long goes out
                 sleep = max(0.0, min((min(due, duration) - now) / speed, 0.05))
-                self.wake_at = now + sleep * speed
-                self.lock.wait(sleep)
+                if sleep <= SPIN_BEFORE:
+                    self._spin_until(min(due, duration))
+                    continue
+                self.wake_at = now + (sleep - SPIN_BEFORE) * speed
+                self.lock.wait(sleep - SPIN_BEFORE)
                 self.wake_at = -math.inf  # awake: nobody need wake it
         self._linger()
+
+    def _spin_until(self, due: float) -> None:
+        """Wait awake until plant time ``due`` (at most SPIN_BEFORE), with the lock and
+        the GIL free, so that a message arriving meanwhile is handled as usual."""
+        self.lock.release()
+        try:
+            while self._now() < due:
+                time.sleep(0)  # releases the GIL
+        finally:
+            self.lock.acquire()
 
     def _linger(self, timeout: float = 10.0) -> None:
         """Stay connected until the supervisor ends the run, so that leaving is not
