@@ -68,8 +68,9 @@ OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
 # Real time: the last stretch before a due step is waited out awake, not asleep. A timer
 # wake-up on this two-core VM came 155 us late at the median and 1.2 ms at p99 (an idle
-# virtual CPU has to be woken by the host); spinning 0.3 ms before each step costs a
-# sensor about 4 % of a core at batch-reactor's rate of events.
+# virtual CPU has to be woken by the host). Measured on 5 s of batch-reactor under
+# --rt-priority 1: trigger-to-send p50 0.21-0.23 ms against 0.33-0.36 ms without it; the
+# run's CPU stayed within its noise (3.2-3.7 s against 3.3-3.4 s).
 SPIN_BEFORE = 0.0003  # wall seconds
 
 
