@@ -103,15 +103,17 @@ def process_cpu(stamps: Path) -> dict[str, float]:
     return cpu
 
 
-def timed_run(args: list[str], timeout: float = 600.0) -> tuple[float, dict[str, Any]]:
+def timed_run(args: list[str], timeout: float = 600.0,
+              tree: Path = ROOT) -> tuple[float, dict[str, Any]]:
     """Wall seconds and the summary; the summary gets "_cpu", the run's CPU seconds, and
-    "_per", those of each kind of process."""
+    "_per", those of each kind of process. ``tree``: whose code runs (its package shadows
+    an installed one)."""
     cmd = [sys.executable, "-m", "dectrig_net", "run", *args, "--json", "--quiet"]
     cpu0 = children_cpu()
     with tempfile.TemporaryDirectory() as tmp:
         stamps = Path(tmp) / "timings.jsonl"
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        proc = subprocess.Popen(cmd, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, start_new_session=True,
                                 env={**os.environ, "DECTRIG_TIMINGS": str(stamps)})
         try:
@@ -135,6 +137,10 @@ def main() -> None:
     ap.add_argument("--scenario", default="batch-reactor")
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="an export of an older commit (git archive REV | tar -x -C DIR): its "
+                         "command is timed too, in the same rounds (a before/after under the "
+                         "same load)")
     a = ap.parse_args()
 
     tp = throughput(a.duration)
@@ -142,21 +148,29 @@ def main() -> None:
           f"{tp['seconds']:.3f} s = {tp['rows_per_s']:,.0f} rows/s "
           f"({tp['messages_per_s']:,.0f} messages/s)")
 
-    base = ["--duration", str(a.duration), a.scenario]
+    args = ["--duration", str(a.duration), a.scenario]
     without: list[float] = []
     with_: list[float] = []
     run_without: list[float] = []
     run_with: list[float] = []
     cpu: dict[bool, list[float]] = {False: [], True: []}
     per: dict[bool, list[dict[str, float]]] = {False: [], True: []}
+    base: dict[bool, list[float]] = {False: [], True: []}
+    base_cpu: dict[bool, list[float]] = {False: [], True: []}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(a.repeats):
-            w, s = timed_run([*base, "--no-viz"])
+            if a.baseline is not None:
+                for logger in (False, True):
+                    extra = ["--record", str(Path(tmp) / f"b{k}.rrd")] if logger else ["--no-viz"]
+                    w, s = timed_run([*args, *extra], tree=a.baseline.absolute())
+                    base[logger].append(w)
+                    base_cpu[logger].append(s["_cpu"])
+            w, s = timed_run([*args, "--no-viz"])
             cpu[False].append(s["_cpu"])
             per[False].append(s["_per"])
             without.append(w)
             run_without.append(float(s["wall_time"]))
-            w, s = timed_run([*base, "--record", str(Path(tmp) / f"r{k}.rrd")])
+            w, s = timed_run([*args, "--record", str(Path(tmp) / f"r{k}.rrd")])
             assert s["recording"]["complete"], s["recording"]
             cpu[True].append(s["_cpu"])
             per[True].append(s["_per"])
@@ -180,6 +194,12 @@ def main() -> None:
 
         print("  CPU seconds per process (sensors summed), without / with the logger: "
               + ", ".join(f"{k} {med(False, k):.2f} / {med(True, k):.2f}" for k in kinds))
+    if a.baseline is not None:
+        b0, b1 = statistics.median(base[False]), statistics.median(base[True])
+        bc0, bc1 = statistics.median(base_cpu[False]), statistics.median(base_cpu[True])
+        print(f"  baseline {a.baseline}, same rounds: whole command {b0:.2f} s without, "
+              f"{b1:.2f} s with the logger: ratio {b1 / b0:.3f}; CPU {bc0:.2f} s / {bc1:.2f} s: "
+              f"ratio {bc1 / bc0:.3f}")
     print(f"  target <= 1.10: {'met' if m1 / m0 <= 1.10 else 'NOT met'} (whole command)")
 
 

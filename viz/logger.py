@@ -30,6 +30,7 @@ from dectrig_net.setup import Setup
 from dectrig_net.timings import mark
 from dectrig_net.topology import role_names
 from dectrig_net.transport import Bus, Inbound, TransportError, run_key
+from viz.sinks import check_sinks, new_recording, open_sinks
 
 if TYPE_CHECKING:
     from viz.recorder import Recorder
@@ -45,6 +46,7 @@ FLUSH_EVERY_FILE = 2.0
 FLUSH_ROWS = 50_000  # ... or sooner when this many rows wait
 BATCH_WAIT = 0.03  # wall seconds between batches of messages while the run goes
 CDF_EVERY = 1.0  # wall seconds between redraws of the D(T, t) panel during the run
+OPEN_WAIT = 60.0  # a run that ends before the sinks are open waits this long for them
 
 
 class LoggerNode:
@@ -57,6 +59,7 @@ class LoggerNode:
         record: Path | None,
         serve: bool,
         port: int | None = None,
+        opener: SinkOpener | None = None,
     ) -> None:
         self.setup = setup
         self.bus = bus
@@ -80,26 +83,36 @@ class LoggerNode:
         for key in ("ctl/ready", "report/logger"):
             bus.declare(key)
         bus.watch_liveliness("alive/supervisor")
-        # Present (and subscribed) first, recording second: importing rerun takes seconds on
-        # a loaded machine and the supervisor waits only ROLE_WAIT for every token. It cannot
-        # start the run early anyway: the logger says ready only once the sinks are open.
         bus.token("alive/logger")
-        from viz.blueprint import default_blueprint
-        from viz.recorder import Recorder, metadata
-        from viz.sinks import new_recording, open_sinks
+        # Subscribed, the logger answers the supervisor at once; rerun is imported and the
+        # sinks opened meanwhile (``opener``, on a thread: 0.5 s, seconds on a loaded
+        # machine, and every run with a logger waited for it before it could start). What
+        # arrives before they are open waits in ``held`` and is recorded in order as soon
+        # as they are; the recording is the same. The sinks cannot fail for a reason known
+        # beforehand (``check_sinks`` ran before the logger connected); if they fail
+        # anyway, the logger says why and leaves, which fails the run.
+        self.opener = opener if opener is not None else SinkOpener(
+            run_id, self.record, serve, port, setup.n, bool(setup.scenario.controller.updates))
+        self.recorder: Recorder | None = None  # once the sinks are open
+        self.rec: Any = None
+        self.held: list[Inbound] = []  # telemetry received before the sinks were open
+        self.meta: dict[str, Any] = {}
 
-        self.recorder: Recorder = Recorder(setup)
-        self.meta = metadata(setup, run_id)
-        self.rec = new_recording(run_id)
-        open_sinks(
-            self.rec,
-            record=self.record,
-            serve=serve,
-            blueprint=default_blueprint(setup.n, bool(setup.scenario.controller.updates)),
-            port=port,
-        )
+    def attach(self) -> str | None:
+        """Once the opener is done: the recording's static parts, then what was held.
+        The problem if the sinks could not be opened."""
+        if self.opener.error is not None:
+            return self.opener.error
+        from viz.recorder import Recorder, metadata
+
+        self.rec = self.opener.rec
+        self.recorder = Recorder(self.setup)
+        self.meta = metadata(self.setup, self.run_id, self.clock)
         self.recorder.log_static(self.rec, self.meta)
-        mark("sinks", "logger")
+        held, self.held = self.held, []
+        for msg in held:
+            self._telemetry(msg.body)
+        return None
 
     # -- the loop ------------------------------------------------------------
     def expected(self) -> int | None:
@@ -110,7 +123,8 @@ class LoggerNode:
 
     def complete(self) -> bool:
         exp = self.expected()
-        return exp is not None and self.recorder.observations >= exp
+        return (exp is not None and self.recorder is not None
+                and self.recorder.observations >= exp)
 
     def serve(self) -> int:
         """Record until the run is complete (0) or ends otherwise (1); always finalise."""
@@ -120,6 +134,10 @@ class LoggerNode:
         last_msg = last_flush = last_cdf = t0
         finish_at: float | None = None
         while True:
+            if self.recorder is None and self.opener.done.is_set():
+                problem = self.attach()
+                if problem is not None:
+                    return self.fail(problem)
             now = time.monotonic()
             if not self.started and now - t0 > wait_start:
                 return self.finalise(f"no start from the supervisor within {wait_start:.0f} s")
@@ -150,11 +168,13 @@ class LoggerNode:
                     finish_at = time.monotonic()
                 if self.complete() and self.t_end is not None:
                     return self.finalise(None)
-                if self.recorder.pending_rows() > FLUSH_ROWS:
+                if self.recorder is not None and self.recorder.pending_rows() > FLUSH_ROWS:
                     break
                 msg = self.bus.get(0)
             if self.complete() and self.t_end is not None:
                 return self.finalise(None)
+            if self.recorder is None:
+                continue
             now = time.monotonic()
             if now - last_flush > self.flush_every or self.recorder.pending_rows() > FLUSH_ROWS:
                 last_flush = now
@@ -184,11 +204,10 @@ class LoggerNode:
             self.malformed += 1
             return None
         if key.startswith("telemetry/"):
-            for body in o.get("obs", []):
-                try:
-                    self.recorder.add(body)
-                except (KeyError, TypeError, ValueError, IndexError):
-                    self.malformed += 1  # counted as received: it was sent
+            if self.recorder is None:
+                self.held.append(msg)
+            else:
+                self._telemetry(o)
         elif key.startswith("report/"):
             role = key.split("report/", 1)[1]
             if role in self.names:
@@ -202,8 +221,9 @@ class LoggerNode:
         elif key.endswith("ctl/start"):
             self.started = True
             self.clock = str(o.get("clock", "virtual"))
-            self.meta["clock"] = self.clock
-            self.recorder.log_meta(self.rec, self.meta)
+            if self.recorder is not None:  # else it goes with the static parts
+                self.meta["clock"] = self.clock
+                self.recorder.log_meta(self.rec, self.meta)
         elif key.endswith("ctl/finish"):
             self.t_end = float(o["t_end"])
             # Roles lost mid-run (--on-fault continue) send no report: do not wait for one.
@@ -218,6 +238,14 @@ class LoggerNode:
             return "aborted by the supervisor"
         return None
 
+    def _telemetry(self, o: dict[str, Any]) -> None:
+        assert self.recorder is not None
+        for body in o.get("obs", []):
+            try:
+                self.recorder.add(body)
+            except (KeyError, TypeError, ValueError, IndexError):
+                self.malformed += 1  # counted as received: it was sent
+
     # -- the end -------------------------------------------------------------
     def finalise(self, problem: str | None) -> int:
         """Flush, write the result and the footer, then report. Safe to call twice."""
@@ -227,6 +255,16 @@ class LoggerNode:
         # A second Ctrl-C or the launcher's SIGTERM must not cut the footer in half.
         old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
+            if self.recorder is None:
+                # Ended before the sinks were open: they are, soon, and the recording
+                # holds what came until now, as any recording that ends early.
+                self.opener.done.wait(OPEN_WAIT)
+                failed = self.attach() if self.opener.done.is_set() else (
+                    f"the sinks did not open within {OPEN_WAIT:.0f} s")
+                if failed is not None:
+                    self._report_failure(failed)
+                    return 1
+            assert self.recorder is not None
             t_end = self.t_end if self.t_end is not None else self.recorder.t_max
             self.recorder.end(t_end)
             self.recorder.flush(self.rec)
@@ -271,15 +309,53 @@ class LoggerNode:
                 signal.signal(s, h)
         return 0 if problem is None else 1
 
+    def fail(self, problem: str) -> int:
+        """The sinks could not be opened: nothing to finalise; say so and leave (1), which
+        ends the run (the supervisor sees the logger's token go)."""
+        self.finalised = True
+        self._report_failure(problem)
+        return 1
 
-def _import_recording() -> None:
-    """What the logger needs to record (rerun above all: 0.3 s of CPU, seconds on a loaded
-    machine), imported on a thread while the main one connects to zenoh, which is mostly
-    waiting: the roles wait for the logger's ready, so its start is every run's start. The
-    main thread's own imports of these modules wait for this one to finish them."""
-    import viz.blueprint
-    import viz.recorder
-    import viz.sinks  # noqa: F401
+    def _report_failure(self, problem: str) -> None:
+        say(f"dectrig logger: cannot record or serve: {problem}")
+        try:
+            self.bus.publish("report/logger", {
+                "path": None if self.record is None else str(self.record), "rows": 0,
+                "observations": 0, "expected": self.expected(), "complete": False,
+                "problem": f"cannot record or serve: {problem}"})
+        except Exception:  # the router may be gone already
+            pass
+
+
+class SinkOpener:
+    """Imports what recording needs (rerun above all: 0.3 s of CPU, seconds on a loaded
+    machine) and opens the sinks, on a thread of its own, while the main one connects to
+    zenoh and answers the supervisor: ``done`` is set when ``rec`` (sinks attached) or
+    ``error`` (why not) is there. Only this thread touches rerun until then."""
+
+    def __init__(self, run_id: str, record: Path | None, serve: bool, port: int | None,
+                 n: int, updates: bool) -> None:
+        self.done = threading.Event()
+        self.rec: Any = None
+        self.error: str | None = None
+        self._args = (run_id, record, serve, port, n, updates)
+        threading.Thread(target=self._open, name="open-sinks", daemon=True).start()
+
+    def _open(self) -> None:
+        run_id, record, serve, port, n, updates = self._args
+        try:
+            import viz.recorder  # noqa: F401  (the main thread's import then finds it done)
+            from viz.blueprint import default_blueprint
+
+            rec = new_recording(run_id)
+            open_sinks(rec, record=record, serve=serve, blueprint=default_blueprint(n, updates),
+                       port=port)
+            self.rec = rec
+            mark("sinks", "logger")
+        except Exception as exc:  # rerun cannot open a sink (file or port), or is broken
+            self.error = str(exc) or type(exc).__name__
+        finally:
+            self.done.set()
 
 
 class _WithoutPandas(importlib.abc.MetaPathFinder):
@@ -312,7 +388,16 @@ def run_logger(
     if record is None and not serve:
         say("dectrig logger: needs --record PATH or --serve")
         return 2
-    threading.Thread(target=_import_recording, name="import-rerun", daemon=True).start()
+    # What can be known to fail is checked before the logger says it is there: after that
+    # the run starts without waiting for the sinks.
+    try:
+        record = check_sinks(record, serve, port)
+        record = None if record is None else record.absolute()
+    except ValueError as exc:
+        say(f"dectrig logger: cannot record or serve: {exc}")
+        return 2
+    opener = SinkOpener(run_id, record, serve, port, setup.n,
+                        bool(setup.scenario.controller.updates))
     try:
         bus = Bus(connect, run_id, name="logger", key=run_key(), direct=direct)
     except TransportError as exc:
@@ -320,11 +405,8 @@ def run_logger(
         return 1
     node: LoggerNode | None = None
     try:
-        try:
-            node = LoggerNode(setup, bus, run_id, record=record, serve=serve, port=port)
-        except RuntimeError as exc:  # rerun cannot open a sink (file or port)
-            say(f"dectrig logger: cannot record or serve: {exc}")
-            return 1
+        node = LoggerNode(setup, bus, run_id, record=record, serve=serve, port=port,
+                          opener=opener)
         code = node.serve()
         time.sleep(0.05)  # let report/logger leave before the session closes
         return code

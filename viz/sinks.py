@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import socket
 import time
 from dataclasses import dataclass
@@ -52,6 +53,27 @@ def check_record_path(record: Path) -> Path:
         raise ValueError(f"--record {record}: cannot write there ({exc.strerror})") from None
     if not existed:
         record.unlink()
+    return record
+
+
+def check_sinks(record: Path | None, serve: bool, port: int | None) -> Path | None:
+    """What ``open_sinks`` would find wrong, without rerun: ValueError saying what. The
+    logger checks this before it joins the run, which then starts without waiting for the
+    sinks to open; the record path is returned ready to write."""
+    if importlib.util.find_spec("rerun") is None:
+        raise ValueError("rerun is not installed (the 'viz' dependencies); reinstall with "
+                         "scripts/setup-env.sh")
+    if record is not None:
+        record = check_record_path(record)
+    if serve and port is not None:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            # as the server binds (SO_REUSEADDR, as tokio's listener on Unix)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise ValueError(f"--port {port}: cannot listen on 127.0.0.1 "
+                                 f"({exc.strerror})") from None
     return record
 
 

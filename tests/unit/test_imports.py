@@ -26,9 +26,8 @@ LAZY: dict[tuple[str, str], str] = {
     # single-threaded: the logger child imports it after the fork.
     ("dectrig_net.launcher", "viz.logger"): "rerun, imported after the fork",
     ("dectrig_net.launcher", "viz.sinks"): "rerun, imported after the fork",
-    ("viz.logger", "viz.blueprint"): "rerun, imported after the token is up (takes seconds)",
-    ("viz.logger", "viz.recorder"): "rerun, imported after the token is up (takes seconds)",
-    ("viz.logger", "viz.sinks"): "rerun, imported after the token is up (takes seconds)",
+    ("viz.logger", "viz.blueprint"): "rerun, imported on the sink opener's thread (seconds)",
+    ("viz.logger", "viz.recorder"): "rerun, imported on the sink opener's thread (seconds)",
     ("dectrig_net.sweep_cli", "viz.sweep_plot"): "matplotlib, the optional 'report' extra",
     ("dectrig_net.experiments", "dectrig_net.launcher"): "zenoh, only for --testbed sweeps",
 }
