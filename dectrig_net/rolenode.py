@@ -65,6 +65,10 @@ from dectrig_net.wire import (
 SUPERVISOR_CONTROL = ("ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort")
 OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
+# In virtual time no wall instant means anything to the viewer, and the logger flushes every
+# 0.2 s at most: a batch every 0.05 s only cost the logger (0.2 s of its CPU in a 10 s batch
+# reactor run, of about 1 s, for 600 more messages; the roles' own cost did not show).
+OBS_EVERY_VIRTUAL = 0.2
 
 
 def destinations(setup: Setup, name: str) -> list[str]:
@@ -99,6 +103,7 @@ class RoleNode:
         # than the step itself. None: no logger in this run, so nothing is sent at all.
         self.obs: list[dict[str, Any]] | None = []
         self.obs_flushed = time.monotonic()
+        self.obs_every = OBS_EVERY  # OBS_EVERY_VIRTUAL once a virtual-time run starts
         # link -> its measured wall latencies (real time), in bounded memory
         self.transport: dict[str, DelayHistogram] = {}
         # Real time only, in wall seconds: ideal trigger instant -> the send really done
@@ -285,6 +290,7 @@ class RoleNode:
                     self.ahead = start.get("ahead") is True and self.runner.can_propose()
                     self.lock.notify_all()
                     if start["clock"] == "virtual":
+                        self.obs_every = OBS_EVERY_VIRTUAL
                         if self.hosts_clock:
                             self.coordination = Coordination(
                                 role_names(self.setup.n), self.setup.duration,
@@ -396,7 +402,7 @@ class RoleNode:
             return
         self.obs.extend(o.body for o in obs)
         if self.obs and (flush or len(self.obs) >= OBS_BATCH
-                         or time.monotonic() - self.obs_flushed > OBS_EVERY):
+                         or time.monotonic() - self.obs_flushed > self.obs_every):
             self.obs_sent += len(self.obs)
             self.bus.publish(f"telemetry/{self.name}", {"obs": self.obs})
             self.obs = []
