@@ -101,11 +101,11 @@ class Recorder:
         self.n = setup.n
         self.pending: dict[str, Pending] = {}
         self.plant_parts: list[telemetry.Part] = []  # plant telemetry not yet evaluated
-        self.plant_pending = 0  # its rows
         # A body covers one segment at most: more rows than that is malformed.
         self.max_plant_rows = math.ceil(setup.scenario.run.segment * TELEMETRY_RATE) + 2
         self.observations = 0  # bodies received (what roles count as obs_sent)
         self.rows = 0  # rows recorded (a plant body holds many)
+        self.rows_flushed = 0  # of which sent (``flush``)
         self.rows_by_entity: dict[str, int] = {}
         self.tx_times: dict[int, list[float]] = {i: [] for i in range(1, self.n + 1)}
         self.t_max = 0.0
@@ -226,7 +226,6 @@ class Recorder:
             # the rows of a whole batch at once (plant/telemetry.py).
             part = telemetry.parse(body, self.setup.system, self.max_plant_rows)
             self.plant_parts.append(part)
-            self.plant_pending += part.t.size
             for entity in PLANT_ENTITIES:
                 self.rows_by_entity[entity] = self.rows_by_entity.get(entity, 0) + part.t.size
             self.rows += len(PLANT_ENTITIES) * part.t.size
@@ -264,13 +263,13 @@ class Recorder:
 
     # -- output --------------------------------------------------------------
     def pending_rows(self) -> int:
-        pending = sum(len(p.t) for p in self.pending.values())
-        return len(PLANT_ENTITIES) * self.plant_pending + pending
+        # the logger asks after every message: counted, not summed over the entities
+        return self.rows - self.rows_flushed
 
     def flush(self, rec: rr.RecordingStream) -> None:
         if self.plant_parts:
             rows = telemetry.evaluate(self.setup.system, self.plant_parts)
-            self.plant_parts, self.plant_pending = [], 0
+            self.plant_parts = []
             index = [rr.TimeColumn(schema.TIMELINE, duration=rows.t)]  # the same for all four
             # V = 0 only at the origin: floored so that the log stays finite.
             log_v = np.log10(np.maximum(rows.V, 1e-300))
@@ -289,6 +288,7 @@ class Recorder:
                 cols += list(rr.AnyValues.columns(**p.extra))
             rec.send_columns(entity, indexes=index, columns=cols)
         self.pending = {}
+        self.rows_flushed = self.rows
 
     def log_cdf(self, rec: rr.RecordingStream, t: float) -> None:
         """The (d) panel D(T, t) from the transmissions so far, at plant time t."""
