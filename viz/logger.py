@@ -16,6 +16,7 @@ file is whole. The recording is finalised on every other way out too:
 
 from __future__ import annotations
 
+import gc
 import importlib.abc
 import signal
 import sys
@@ -343,6 +344,11 @@ class SinkOpener:
 
     def _open(self) -> None:
         run_id, record, serve, port, n, updates = self._args
+        # Importing rerun makes some 70,000 objects (its generated classes), and the cyclic
+        # collector went through them again and again: 10-30 % of the import's CPU. Off
+        # meanwhile; then frozen out of the collections to come (the logger allocates a
+        # lot per message: collections of the old generation would walk them all).
+        gc.disable()
         try:
             import viz.recorder  # noqa: F401  (the main thread's import then finds it done)
             from viz.blueprint import default_blueprint
@@ -355,6 +361,8 @@ class SinkOpener:
         except Exception as exc:  # rerun cannot open a sink (file or port), or is broken
             self.error = str(exc) or type(exc).__name__
         finally:
+            gc.freeze()
+            gc.enable()
             self.done.set()
 
 
