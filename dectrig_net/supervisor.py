@@ -141,7 +141,9 @@ class Supervisor:
                 )
             if time.monotonic() - last > 0.1:
                 last = time.monotonic()
-                self.bus.publish("ctl/prepare", {"logger": self.with_logger})
+                # the clock: a logger in a real-time run says ready only with its sinks open
+                self.bus.publish("ctl/prepare", {"logger": self.with_logger,
+                                                 "clock": self.clock})
             msg = self.bus.get(0.02)
             if msg is None:
                 continue

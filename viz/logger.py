@@ -85,13 +85,14 @@ class LoggerNode:
             bus.declare(key)
         bus.watch_liveliness("alive/supervisor")
         bus.token("alive/logger")
-        # Subscribed, the logger answers the supervisor at once; rerun is imported and the
-        # sinks opened meanwhile (``opener``, on a thread: 0.5 s, seconds on a loaded
-        # machine, and every run with a logger waited for it before it could start). What
-        # arrives before they are open waits in ``held`` and is recorded in order as soon
-        # as they are; the recording is the same. The sinks cannot fail for a reason known
-        # beforehand (``check_sinks`` ran before the logger connected); if they fail
-        # anyway, the logger says why and leaves, which fails the run.
+        # Subscribed, the logger answers the supervisor at once (in a virtual-time run, see
+        # ``handle``); rerun is imported and the sinks opened meanwhile (``opener``, on a
+        # thread: 0.5 s, seconds on a loaded machine, and every run with a logger waited for
+        # it before it could start). What arrives before they are open waits in ``held`` and
+        # is recorded in order as soon as they are; the recording is the same. The sinks
+        # cannot fail for a reason known beforehand (``check_sinks`` ran before the logger
+        # connected); if they fail anyway, the logger says why and leaves, which fails the
+        # run.
         self.opener = opener if opener is not None else SinkOpener(
             run_id, self.record, serve, port, setup.n, bool(setup.scenario.controller.updates))
         self.recorder: Recorder | None = None  # once the sinks are open
@@ -214,6 +215,12 @@ class LoggerNode:
             if role in self.names:
                 self.reports[role] = o
         elif key.endswith("ctl/prepare"):
+            # In real time, rerun's import and the sinks' opening (0.3-0.6 s of CPU) must not
+            # run beside the roles' first second, whose delays are measured: ready only once
+            # they are open (the supervisor asks again every 0.1 s). A virtual-time run is
+            # only slowed a little by them, and waited for them in full before.
+            if o.get("clock") == "realtime" and self.recorder is None:
+                return None
             if self.bus.matched("ctl/ready"):
                 self.bus.publish(
                     "ctl/ready",

@@ -182,3 +182,24 @@ def test_check_sinks_before_joining(tmp_path: Path) -> None:
     path = tmp_path / "new" / "run.rrd"
     assert check_sinks(path, False, None) == path and path.parent.is_dir()
     assert not path.exists()  # checked, not left behind
+
+
+def test_ready_in_real_time_only_with_the_sinks_open(tmp_path: Path) -> None:
+    """rerun's import must not run beside a real-time run's first second."""
+    setup = _setup("batch-reactor", None, 0.2)
+
+    def prepare(clock: str) -> Inbound:
+        return Inbound("ctl/prepare", SUPERVISOR, {"logger": True, "clock": clock}, 0.0)
+
+    opener = Opener(tmp_path / "rt.rrd")
+    bus = FakeBus([])
+    node = LoggerNode(setup, bus, "start-test", record=tmp_path / "rt.rrd",  # type: ignore[arg-type]
+                      serve=False, opener=opener)  # type: ignore[arg-type]
+    assert node.handle(prepare("realtime")) is None and bus.published == []
+    assert node.handle(prepare("virtual")) is None
+    assert [k for k, _ in bus.published] == ["ctl/ready"]  # virtual: at once
+    opener.finish()
+    assert node.attach() is None
+    node.handle(prepare("realtime"))
+    assert [k for k, _ in bus.published] == ["ctl/ready", "ctl/ready"]
+    assert node.finalise(None) == 0
