@@ -9,7 +9,10 @@
    alternating, median of the repeats. Target: ratio <= 1.10 (issue 9). Also the CPU
    seconds of all the run's processes, which other load on the machine disturbs less.
 
-    .venv/bin/python bench/bench_logger.py [--duration 5] [--repeats 3]
+``--baseline DIR`` (an export of an older commit, ``git archive REV | tar -x -C DIR``)
+also times that tree's command with and without the logger, in the same rounds.
+
+    .venv/bin/python bench/bench_logger.py [--duration 5] [--repeats 3] [--baseline DIR]
 """
 
 from __future__ import annotations

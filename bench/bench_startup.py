@@ -5,8 +5,8 @@ logger, alternating in one invocation, and splits each run into phases from the
 timestamps its processes write when ``DECTRIG_TIMINGS`` names a file
 (``dectrig_net/timings.py``):
 
-- spawn and imports: command start -> the last role (and the logger, with its sinks
-  open) has its setup and is about to connect;
+- spawn and imports: command start -> the last role (and the logger) has its setup and
+  is about to connect (the logger opens its sinks during the run, "logger's rerun + sinks");
 - handshake: -> the first superstep is answered (zenoh sessions, liveliness, prepare/ready);
 - run: the supervisor's own ``wall_time``;
 - teardown: the rest, up to the command's exit (final reports, the logger finalising its
@@ -71,10 +71,8 @@ def one_run(
     def at(who: str, event: str) -> float:
         return marks[(who, event)][0]
 
-    ready = [t for (who, ev), ts in marks.items() if ev == "setup" and who != "logger"
-             for t in ts]
-    if logger:
-        ready.append(at("logger", "sinks"))
+    # The logger is ready once subscribed (virtual time): its sinks open during the run.
+    ready = [t for (who, ev), ts in marks.items() if ev == "setup" for t in ts]
     t_ready, t_first = max(ready), at("launcher", "first_step")
     wall = float(summary["wall_time"])
     out = {
