@@ -123,6 +123,14 @@ class Supervisor:
             msg = self.bus.get(0.1)
             if msg is not None and msg.key == "@alive":
                 self._presence(msg, 0.0)
+                if self.lost_order:
+                    # Came up and left again: it will not be back (a logger whose sinks
+                    # failed says why on its stderr). Waiting on would only end in "did not
+                    # come up", ROLE_WAIT later.
+                    first = self.lost_order[0]
+                    states = self.diagnose(first) if self.diagnose is not None else {}
+                    how = states.get(first, "crashed or was stopped")
+                    raise RunAborted(f"role {first} left before the start ({how})")
 
     def prepare(self, timeout: float | None = None) -> None:
         """Ask until every role says its publishers are matched, and ours are too."""

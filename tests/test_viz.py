@@ -482,3 +482,43 @@ def test_live_server_binds_loopback_only(tmp_path: Path) -> None:
         assert sinks.url == f"rerun+http://127.0.0.1:{port}/proxy"
     finally:
         rec.disconnect()
+
+
+def _procs_with(text: str) -> list[int]:
+    """Processes whose command line holds ``text`` (the forked children are titled)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if text in (d / "cmdline").read_bytes().decode(errors="replace"):
+                    found.append(int(d.name))
+            except OSError:
+                pass
+    return found
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("when", ["at once", "mid-run"])
+def test_sinks_that_fail_after_ready_fail_the_run(tmp_path: Path, when: str) -> None:
+    """The logger says ready before rerun is imported (virtual time): if the import fails
+    then (a broken rerun here, found by the up-front check), the run fails at once with
+    the reason, every process gone."""
+    fake = tmp_path / "fake" / "rerun"
+    fake.mkdir(parents=True)
+    delay = "import time\ntime.sleep(1.5)\n" if when == "mid-run" else ""
+    (fake / "__init__.py").write_text(delay + 'raise ImportError("rerun is broken (test)")\n')
+    run_id = f"run-sinkfail{int(when == 'mid-run')}"
+    t0 = time.monotonic()
+    cp = subprocess.run(
+        [PY, "-m", "dectrig_net", "run", "batch-reactor", "--duration", "30", "--json",
+         "--record", str(tmp_path / "r.rrd"), "--run-id", run_id],
+        capture_output=True, text=True, timeout=100, cwd=ROOT, start_new_session=True,
+        env={**os.environ, "PYTHONPATH": str(fake.parent)})
+    assert cp.returncode == 1 and "Traceback" not in cp.stderr, cp.stderr
+    assert "dectrig logger: cannot record or serve: rerun is broken (test)" in cp.stderr
+    assert "error: run failed: role logger " in cp.stderr, cp.stderr
+    assert time.monotonic() - t0 < 20  # not the 30 s run, nor a wait for the logger
+    deadline = time.monotonic() + 5
+    while _procs_with(run_id) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _procs_with(run_id) == []
