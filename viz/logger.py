@@ -16,8 +16,10 @@ file is whole. The recording is finalised on every other way out too:
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import importlib.abc
+import os
 import signal
 import sys
 import threading
@@ -47,6 +49,7 @@ FLUSH_EVERY_FILE = 2.0
 FLUSH_ROWS = 50_000  # ... or sooner when this many rows wait
 BATCH_WAIT = 0.03  # wall seconds between batches of messages while the run goes
 CDF_EVERY = 1.0  # wall seconds between redraws of the D(T, t) panel during the run
+OPENER_NICE = 10  # niceness of the thread that imports rerun and opens the sinks
 OPEN_WAIT = 60.0  # a run that ends before the sinks are open waits this long for them
 
 
@@ -355,6 +358,13 @@ class SinkOpener:
         # collector went through them again and again: 10-30 % of the import's CPU. Off
         # meanwhile; then frozen out of the collections to come (the logger allocates a
         # lot per message: collections of the old generation would walk them all).
+        if sys.platform == "linux":  # nice is per thread there (and inherited by rerun's)
+            # Beside a virtual-time run, whose roles are its wall time on a small machine:
+            # the import then takes what they leave (whole command with / without the
+            # logger 1.12-1.14 -> 1.06-1.08 at nice 10, same rounds). Not more: on a machine
+            # saturated by others it would wait long for its share.
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), OPENER_NICE)
         gc.disable()
         try:
             import viz.recorder  # noqa: F401  (the main thread's import then finds it done)
