@@ -354,10 +354,6 @@ class SinkOpener:
 
     def _open(self) -> None:
         run_id, record, serve, port, n, updates = self._args
-        # Importing rerun makes some 70,000 objects (its generated classes), and the cyclic
-        # collector went through them again and again: 10-30 % of the import's CPU. Off
-        # meanwhile; then frozen out of the collections to come (the logger allocates a
-        # lot per message: collections of the old generation would walk them all).
         if sys.platform == "linux":  # nice is per thread there (and inherited by rerun's)
             # Beside a virtual-time run, whose roles are its wall time on a small machine:
             # the import then takes what they leave (whole command with / without the
@@ -365,6 +361,10 @@ class SinkOpener:
             # saturated by others it would wait long for its share.
             with contextlib.suppress(OSError):
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), OPENER_NICE)
+        # Importing rerun makes some 70,000 objects (its generated classes), and the cyclic
+        # collector went through them again and again: 10-30 % of the import's CPU. Off
+        # meanwhile; then frozen out of the collections to come (the logger allocates a
+        # lot per message: collections of the old generation would walk them all).
         gc.disable()
         try:
             import viz.recorder  # noqa: F401  (the main thread's import then finds it done)
