@@ -356,8 +356,9 @@ class SinkOpener:
         run_id, record, serve, port, n, updates = self._args
         if sys.platform == "linux":  # nice is per thread there (and inherited by rerun's)
             # Beside a virtual-time run, whose roles are its wall time on a small machine:
-            # the import then takes what they leave (whole command with / without the
-            # logger 1.12-1.14 -> 1.06-1.08 at nice 10, same rounds). Not more: on a machine
+            # the import then takes what they leave. (Measured in three A/B rounds under
+            # load 1-4, whole command with / without the logger: 1.06, 1.08, 1.13 at nice
+            # 10 against 1.14, 1.12, 1.11 at 0; within the noise.) Not more: on a machine
             # saturated by others it would wait long for its share.
             with contextlib.suppress(OSError):
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), OPENER_NICE)
