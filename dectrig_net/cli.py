@@ -706,6 +706,12 @@ def logger(
     _check_connection(connect, run_id)
     if port is not None and not 1 <= port <= 65535:
         raise fail(f"--port: expected a TCP port in [1, 65535], got {port}")
+    from viz.sinks import check_sinks  # the logger joins the run before its sinks open
+
+    try:
+        check_sinks(record, serve, port)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
     setup = _setup(scenario, seed, duration)
     mark("setup", "logger")
     raise typer.Exit(

@@ -131,6 +131,24 @@ def test_an_unwritable_recording_path_is_refused_before_the_run(tmp_path: Path) 
         assert len(lines) == 1 and "--record" in lines[0] and why in lines[0], proc.stderr
 
 
+def test_a_logger_started_by_hand_checks_its_sinks_before_joining(tmp_path: Path) -> None:
+    """It joins a run before its sinks open: what can be known to fail is refused first."""
+    common = ["logger", "batch-reactor", "--connect", "tcp/127.0.0.1:7447", "--run-id",
+              "run-sinks1"]
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cases = [(["--serve", "--port", str(port)], f"--port {port}: cannot listen"),
+                 (["--record", "/proc/dectrig-x.rrd"], "cannot write there"),
+                 (["--record", str(tmp_path)], "is a directory")]
+        for extra, why in cases:
+            proc = dectrig(*common, *extra, timeout=60)
+            assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+            lines = proc.stderr.strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith("error: ") and why in lines[0], lines
+
+
 def test_report_into_an_unwritable_directory_is_one_line(tmp_path: Path) -> None:
     record = tmp_path / "r.rrd"
     dectrig("run", "batch-reactor", "--record", str(record), "--duration", "0.3", check=True)
