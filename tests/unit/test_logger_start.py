@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,7 @@ class FakeBus:
             return None
         self.taken += 1
         self.dry = self.taken % self.chunk == 0
+        self.taken_at = time.monotonic()
         return self.inbox.popleft()
 
 
@@ -86,6 +88,7 @@ class Opener:
             self.rec = new_recording("start-test")
             self.rec.set_sinks(rr.FileSink(str(self.path)))
         self.error = self._error
+        self.finished_at = time.monotonic()
         self.done.set()
 
 
@@ -203,3 +206,32 @@ def test_ready_in_real_time_only_with_the_sinks_open(tmp_path: Path) -> None:
     node.handle(prepare("realtime"))
     assert [k for k, _ in bus.published] == ["ctl/ready", "ctl/ready"]
     assert node.finalise(None) == 0
+
+
+@pytest.mark.timeout(60)
+def test_a_run_aborted_before_the_sinks_open_is_recorded_all_the_same(tmp_path: Path) -> None:
+    """The end waits for the sinks, then records what came: a whole file, as any
+    recording that ends early."""
+    from viz.inspect import load_recording
+
+    setup = _setup("batch-reactor", None, 0.5)
+    msgs = run_messages(setup)
+    tele = [m for m in msgs if m.key.startswith("telemetry/")][:30]
+    abort = Inbound("ctl/abort", SUPERVISOR, {"reason": "test"}, 0.0)
+    path = tmp_path / "aborted.rrd"
+    opener = Opener(path)
+    bus = FakeBus([*msgs[:2], *tele, abort])
+    node = LoggerNode(setup, bus, "start-test", record=path, serve=False,  # type: ignore[arg-type]
+                      opener=opener)  # type: ignore[arg-type]
+    timer = threading.Timer(0.5, opener.finish)  # after the abort has been taken
+    timer.start()
+    try:
+        assert node.serve() == 1
+    finally:
+        timer.cancel()
+    assert bus.inbox == deque() and bus.taken_at < opener.finished_at  # abort, then sinks
+    report = [o for k, o in bus.published if k == "report/logger"]
+    assert len(report) == 1 and report[0]["complete"] is False
+    assert report[0]["observations"] == sum(len(m.body["obs"]) for m in tele) > 30
+    rec = load_recording(path)
+    assert rec.column(schema.V) is not None and rec.meta()["clock"] == "virtual"
