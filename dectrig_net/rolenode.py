@@ -63,12 +63,13 @@ from dectrig_net.wire import (
 # the router's queue to it filled and blocked the router's reader of the next role: the
 # whole run stalled at t = 0 ("no message from the supervisor for 30 s").
 SUPERVISOR_CONTROL = ("ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort")
+# Observations are batched every OBS_EVERY_VIRTUAL seconds in virtual time (OBS_EVERY in
+# real time): no wall instant of a virtual run means anything to a viewer, and the logger
+# flushes every 0.2 s at most. A batch every 0.05 s only cost the logger (0.2 s of its CPU in
+# a 10 s batch reactor run, of about 1 s, for 600 more messages; the roles' did not show).
+OBS_EVERY_VIRTUAL = 0.2
 OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
-# In virtual time no wall instant means anything to the viewer, and the logger flushes every
-# 0.2 s at most: a batch every 0.05 s only cost the logger (0.2 s of its CPU in a 10 s batch
-# reactor run, of about 1 s, for 600 more messages; the roles' own cost did not show).
-OBS_EVERY_VIRTUAL = 0.2
 
 
 def destinations(setup: Setup, name: str) -> list[str]:
