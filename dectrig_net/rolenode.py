@@ -64,6 +64,11 @@ from dectrig_net.wire import (
 # the router's queue to it filled and blocked the router's reader of the next role: the
 # whole run stalled at t = 0 ("no message from the supervisor for 30 s").
 SUPERVISOR_CONTROL = ("ctl/prepare", "ctl/start", "ctl/finish", "ctl/abort")
+# Observations are batched every OBS_EVERY_VIRTUAL seconds in virtual time (OBS_EVERY in
+# real time): no wall instant of a virtual run means anything to a viewer, and the logger
+# flushes every 0.2 s at most. A batch every 0.05 s only cost the logger (0.2 s of its CPU in
+# a 10 s batch reactor run, of about 1 s, for 600 more messages; the roles' did not show).
+OBS_EVERY_VIRTUAL = 0.2
 OBS_BATCH = 256  # observations per telemetry message at most
 OBS_EVERY = 0.05  # seconds: how stale the live view may get (real time)
 # Real time: the last stretch before a due step is waited out awake, not asleep. A timer
@@ -106,6 +111,7 @@ class RoleNode:
         # than the step itself. None: no logger in this run, so nothing is sent at all.
         self.obs: list[dict[str, Any]] | None = []
         self.obs_flushed = time.monotonic()
+        self.obs_every = OBS_EVERY  # OBS_EVERY_VIRTUAL once a virtual-time run starts
         # link -> its measured wall latencies (real time), in bounded memory
         self.transport: dict[str, DelayHistogram] = {}
         # Real time only, in wall seconds: ideal trigger instant -> the send really done
@@ -292,6 +298,7 @@ class RoleNode:
                     self.ahead = start.get("ahead") is True and self.runner.can_propose()
                     self.lock.notify_all()
                     if start["clock"] == "virtual":
+                        self.obs_every = OBS_EVERY_VIRTUAL
                         if self.hosts_clock:
                             self.coordination = Coordination(
                                 role_names(self.setup.n), self.setup.duration,
@@ -403,7 +410,7 @@ class RoleNode:
             return
         self.obs.extend(o.body for o in obs)
         if self.obs and (flush or len(self.obs) >= OBS_BATCH
-                         or time.monotonic() - self.obs_flushed > OBS_EVERY):
+                         or time.monotonic() - self.obs_flushed > self.obs_every):
             self.obs_sent += len(self.obs)
             self.bus.publish(f"telemetry/{self.name}", {"obs": self.obs})
             self.obs = []
