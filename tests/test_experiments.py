@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from test_network import processes_mentioning
 
 import dectrig_net as dn
 from dectrig_net import experiments as ex
@@ -336,18 +337,6 @@ def test_dask_local_cluster_gives_the_local_table() -> None:
     assert stable(remote["rows"]) == stable(local["rows"])
 
 
-def _processes_mentioning(text: str) -> list[int]:
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if text in (entry / "cmdline").read_bytes().decode(errors="replace"):
-                    found.append(int(entry.name))
-            except OSError:
-                pass
-    return found
-
-
 @pytest.mark.timeout(400)
 def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) -> None:
     out = tmp_path / "interrupted.csv"
@@ -379,7 +368,7 @@ def test_ctrl_c_leaves_the_finished_rows_and_resume_completes(tmp_path: Path) ->
     assert proc.returncode == 130, (f"SIGINT was {old!r} in the test process", err)
     assert "partial" in err and "--resume" in err and err.count("\n") == 1
     time.sleep(0.5)
-    assert _processes_mentioning(str(out)) == [], "a worker outlived the interrupted sweep"
+    assert processes_mentioning(str(out)) == {}, "a worker outlived the interrupted sweep"
     meta, rows = ex.read_table(out)
     assert meta["complete"] is False and 0 < len(rows) == meta["rows"] < 8 * seeds
 

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import dectrig
+from test_network import assert_nothing_left
 
 from viz import schema
 from viz.inspect import RecordingError, blueprint_views, load_recording, summary_from_recording
@@ -484,19 +485,6 @@ def test_live_server_binds_loopback_only(tmp_path: Path) -> None:
         rec.disconnect()
 
 
-def _procs_with(text: str) -> list[int]:
-    """Processes whose command line holds ``text`` (the forked children are titled)."""
-    found = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                if text in (d / "cmdline").read_bytes().decode(errors="replace"):
-                    found.append(int(d.name))
-            except OSError:
-                pass
-    return found
-
-
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("when", ["at once", "mid-run"])
 def test_sinks_that_fail_after_ready_fail_the_run(tmp_path: Path, when: str) -> None:
@@ -518,7 +506,4 @@ def test_sinks_that_fail_after_ready_fail_the_run(tmp_path: Path, when: str) -> 
     assert "dectrig logger: cannot record or serve: rerun is broken (test)" in cp.stderr
     assert "error: run failed: role logger " in cp.stderr, cp.stderr
     assert time.monotonic() - t0 < 20  # not the 30 s run, nor a wait for the logger
-    deadline = time.monotonic() + 5
-    while _procs_with(run_id) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert _procs_with(run_id) == []
+    assert_nothing_left([], run_id, timeout=5.0)
