@@ -55,8 +55,17 @@ def _exact_first_events(setup, count: int) -> list[tuple[float, int]]:
                 y = state(x, u, s - t)[i]
                 return (xs[i] - y) ** 2 - (d.w[i] * y) ** 2
 
+            # The screen steps one matrix exponential along the grid (the same flow map,
+            # E(h)^k = E(kh), to ~1e-13): it only brackets the first crossing, and the
+            # root is then found with a fresh expm at every point brentq tries.
             grid = np.linspace(start, start + 0.2, 2001)
-            vals = np.array([g(s) for s in grid])
+            step = expm(aug * (grid[1] - grid[0]))
+            z = expm(aug * (start - t)) @ np.concatenate([x, u])
+            ys = np.empty(grid.size)
+            for k in range(grid.size):
+                ys[k] = z[i]
+                z = step @ z
+            vals = (xs[i] - ys) ** 2 - (d.w[i] * ys) ** 2
             hit = np.nonzero(vals >= 0)[0]
             if hit.size == 0:
                 continue
