@@ -11,10 +11,16 @@ and the teardown. Whatever the case:
   which no program can finalise after (``inspect`` still reads such a file);
 - whenever a partial summary was printed, ``inspect`` gives the same transmissions.
 
-The instants come from a seeded generator, uniform over the wall time of an undisturbed
-run of the same command (measured first, on this machine, now), so that they fall in
-every phase whatever the machine's speed. The default runs a handful of representative
-cases; ``DECTRIG_SLOW=1`` runs the whole matrix (13 faults x 8 instants, many minutes).
+The instants come from a seeded generator, stratified by phase: three in start-up (from
+the launcher's start to the end of the first superstep), three in the run (to the end of
+supervision), two in the teardown (to the launcher's exit), each drawn uniformly in its
+own slice of the phase. A phase's length is that of an undisturbed run of the same command
+(measured first, on this machine, now), and a fault in the run or the teardown is timed
+from the faulted run's own mark of that phase's start (``DECTRIG_TIMINGS``): a virtual
+2 s run is a few tenths of a second of a 2 s launch, so instants uniform over the whole
+wall time fell in start-up almost every time, and the run's own marks keep the phases
+apart whatever the start-up's jitter. The default runs a handful of representative cases;
+``DECTRIG_SLOW=1`` runs the whole matrix (13 faults x 8 instants, many minutes).
 
 Timing: nothing here can fail by chance. An instant only decides *which* phase a fault
 lands in, and every phase has its documented outcome, checked as such; the waits are
@@ -40,10 +46,15 @@ from typing import Any
 import pytest
 from support import ROOT
 
+from dectrig_net.net.timings import ENV as TIMINGS_ENV
+from dectrig_net.net.timings import read as read_timings
+
 RERUN = Path(sys.executable).parent / "rerun"
 SLOW = os.environ.get("DECTRIG_SLOW") == "1"
 SEED = 20  # the issue's number: the instants are the same in every session
-INSTANTS = 8
+PHASES = {"start-up": 3, "run": 3, "teardown": 2}  # instants per phase, 8 in all
+# The launcher's mark that opens each phase (net/launcher.py; the launch's start opens the first)
+PHASE_MARK = {"run": "first_step", "teardown": "supervised"}
 LEASE = "2"  # s: a stopped (hung) process is detected this long after it stops answering
 DURATION = "2"  # plant seconds (virtual time): start-up, run and teardown all take ~1 s
 
@@ -54,23 +65,24 @@ ROLE_FAULTS = [(r, s) for r in ROLES for s in (signal.SIGKILL, signal.SIGSTOP)]
 FAULTS = LAUNCHER_FAULTS + ROLE_FAULTS
 
 
-def _instants() -> list[float]:
-    """Fractions of an undisturbed run's wall time, from a seeded generator: one drawn
-    uniformly in each of INSTANTS equal slices, so that they spread over the whole run."""
+def _instants() -> list[tuple[str, float]]:
+    """(phase, fraction of that phase's length), from a seeded generator: in each phase,
+    one drawn uniformly in each of its equal slices."""
     rng = random.Random(SEED)
-    return [(k + rng.uniform(0.0, 1.0)) / INSTANTS for k in range(INSTANTS)]
+    return [(phase, (k + rng.uniform(0.0, 1.0)) / count)
+            for phase, count in PHASES.items() for k in range(count)]
 
 
 def _cases() -> list[Any]:
-    fractions = _instants()
-    cases = [pytest.param(target, sig, f, id=f"{target}-{sig.name}-{f:.2f}")
-             for target, sig in FAULTS for f in fractions]
+    instants = _instants()
+    cases = [pytest.param(target, sig, phase, f, id=f"{target}-{sig.name}-{phase}-{f:.2f}")
+             for target, sig in FAULTS for phase, f in instants]
     if SLOW:
         return cases
     # Representative by default: each a different way to end (a signal to the launcher
-    # mid-run and during start-up, a killed sensor, a hung logger), the same instants.
-    pick = {("launcher", signal.SIGTERM, fractions[6]), ("launcher", signal.SIGINT, fractions[1]),
-            ("sensor/2", signal.SIGKILL, fractions[5]), ("logger", signal.SIGSTOP, fractions[3])}
+    # mid-run and during start-up, a killed sensor mid-run, a hung logger in start-up).
+    pick = {("launcher", signal.SIGTERM, *instants[4]), ("launcher", signal.SIGINT, *instants[1]),
+            ("sensor/2", signal.SIGKILL, *instants[5]), ("logger", signal.SIGSTOP, *instants[2])}
     return [c for c in cases if tuple(c.values) in pick]
 
 
@@ -116,13 +128,24 @@ class Outcome:
     wall: float  # launcher start to exit (s)
 
 
-def launch(record: Path, run_id: str, *extra: str) -> subprocess.Popen[bytes]:
+def launch(record: Path, run_id: str, timings: Path) -> subprocess.Popen[bytes]:
+    """The run, its processes marking their phases in ``timings``."""
     return subprocess.Popen(
         [sys.executable, "-m", "dectrig_net", "run", "batch-reactor", "--duration", DURATION,
-         "--lease", LEASE, "--record", str(record), "--json", "--quiet", "--run-id", run_id,
-         *extra],
+         "--lease", LEASE, "--record", str(record), "--json", "--quiet", "--run-id", run_id],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
+        env={**os.environ, TIMINGS_ENV: str(timings)},
         start_new_session=True)  # a terminal's signals are for pytest, not the run
+
+
+def launcher_mark(timings: Path, event: str) -> float | None:
+    """When the launcher marked ``event`` (monotonic, as this process's clock), if it has."""
+    if not timings.exists():
+        return None
+    for m in read_timings(str(timings)):
+        if m["who"] == "launcher" and m["event"] == event:
+            return float(m["t"])  # type: ignore[arg-type]
+    return None
 
 
 def finish(proc: subprocess.Popen[bytes], seen: dict[str, int], t0: float,
@@ -138,18 +161,25 @@ def finish(proc: subprocess.Popen[bytes], seen: dict[str, int], t0: float,
     return Outcome(proc.returncode, summary, err.decode(errors="replace"), landed, wall)
 
 
-def faulted(target: str, sig: signal.Signals, at: float, record: Path) -> tuple[Outcome, str,
-                                                                               dict[str, int]]:
-    """The run with ``sig`` sent to ``target`` ``at`` s after the launcher started."""
+def faulted(target: str, sig: signal.Signals, phase: str, at: float,
+            record: Path) -> tuple[Outcome, str, dict[str, int]]:
+    """The run with ``sig`` sent to ``target`` ``at`` s after ``phase`` began (the launcher's
+    start, or its mark of that phase)."""
     run_id = f"matrix-{secrets.token_hex(4)}"
+    timings = record.with_suffix(".timings")
     t0 = time.monotonic()
-    proc = launch(record, run_id)
+    proc = launch(record, run_id, timings)
     seen: dict[str, int] = {}
-    deadline = t0 + at
     landed = "sent"
+    anchor: float | None = t0 if phase == "start-up" else None
     while True:  # remember every process of the run (a bounded poll, 10 ms)
         seen.update(run_processes(run_id))
-        if time.monotonic() >= deadline:
+        if anchor is None:
+            anchor = launcher_mark(timings, PHASE_MARK[phase])
+            if anchor is None and (proc.poll() is not None or time.monotonic() > t0 + 60):
+                landed = f"after the end (no {PHASE_MARK[phase]} mark)"
+                return finish(proc, seen, t0, landed), run_id, seen
+        if anchor is not None and time.monotonic() >= anchor + at:
             break
         time.sleep(0.01)
     if target == "launcher":
@@ -178,8 +208,8 @@ def faulted(target: str, sig: signal.Signals, at: float, record: Path) -> tuple[
 
 def _outcome(out: Outcome) -> str:
     """One line for the matrix's table: what the run made of the fault."""
-    if out.landed == "after the end":
-        return f"after the end: rc {out.rc}"
+    if out.landed.startswith("after the end"):
+        return f"{out.landed}: rc {out.rc}"
     if out.summary is None:
         return f"rc {out.rc}, no summary (stopped before the run started, or it failed)"
     stopped = out.summary.get("stopped")
@@ -198,30 +228,42 @@ def inspected(record: Path) -> tuple[int, dict[str, Any] | None, str]:
     return proc.returncode, json.loads(proc.stdout) if proc.returncode == 0 else None, proc.stderr
 
 
+@dataclass
+class Undisturbed:
+    out: Outcome
+    phases: dict[str, float]  # phase -> its length (s)
+
+
 @pytest.fixture(scope="module")
-def undisturbed() -> Outcome:
-    """An undisturbed run of the same command: its wall time spreads the instants, its
+def undisturbed() -> Undisturbed:
+    """An undisturbed run of the same command: its phases' lengths spread the instants, its
     summary is what a fault that came too late must leave."""
     with tempfile.TemporaryDirectory(prefix="dectrig-matrix-") as tmp:
+        timings = Path(tmp) / "ref.timings"
         t0 = time.monotonic()
-        proc = launch(Path(tmp) / "ref.rrd", f"matrix-{secrets.token_hex(4)}")
+        proc = launch(Path(tmp) / "ref.rrd", f"matrix-{secrets.token_hex(4)}", timings)
         out = finish(proc, {}, t0, "none")
-    assert out.rc == 0 and out.summary is not None, out.stderr
-    return out
+        assert out.rc == 0 and out.summary is not None, out.stderr
+        first, supervised = (launcher_mark(timings, PHASE_MARK[p]) for p in ("run", "teardown"))
+    assert first is not None and supervised is not None, "the launcher marked no phases"
+    return Undisturbed(out, {"start-up": first - t0, "run": supervised - first,
+                             "teardown": t0 + out.wall - supervised})
 
 
 @pytest.mark.timeout(240)
 # every case reads the `undisturbed` run: one worker (--dist loadgroup) makes it once
 @pytest.mark.xdist_group("fault-matrix")
-@pytest.mark.parametrize("target, sig, fraction", _cases())
+@pytest.mark.parametrize("target, sig, phase, fraction", _cases())
 def test_a_fault_at_any_instant_ends_as_documented(
-    target: str, sig: signal.Signals, fraction: float, undisturbed: Outcome, tmp_path: Path
+    target: str, sig: signal.Signals, phase: str, fraction: float, undisturbed: Undisturbed,
+    tmp_path: Path
 ) -> None:
     record = tmp_path / "run.rrd"
-    at = fraction * undisturbed.wall
-    out, run_id, _seen = faulted(target, sig, at, record)
-    where = f"{target} {sig.name} at {at:.2f} s ({out.landed}): rc {out.rc}\n{out.stderr}"
-    print(f"\nMATRIX {target:<10} {sig.name:<8} {at:6.2f} s  {_outcome(out)}")  # pytest -s
+    at = fraction * undisturbed.phases[phase]
+    out, run_id, _seen = faulted(target, sig, phase, at, record)
+    where = (f"{target} {sig.name} {at:.3f} s into {phase} ({out.landed}): rc {out.rc}\n"
+             f"{out.stderr}")
+    print(f"\nMATRIX {target:<10} {sig.name:<8} {phase:<8} +{at:5.3f} s  {_outcome(out)}")
     assert "Traceback" not in out.stderr, where
     # the documented exit status
     if target == "launcher" and out.rc != 0:
@@ -231,7 +273,7 @@ def test_a_fault_at_any_instant_ends_as_documented(
         # os._exit under way), or the role had done its part, or a SIGSTOP the run outlived.
         # Then the result is the undisturbed run's.
         assert out.summary is not None and not out.summary.get("stopped"), where
-        assert transmissions(out.summary) == transmissions(undisturbed.summary), where
+        assert transmissions(out.summary) == transmissions(undisturbed.out.summary), where
     else:
         assert out.rc == 1 and "error:" in out.stderr, where
     # no process left: a SIGKILLed launcher's children see it gone (the router its pid,
