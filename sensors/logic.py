@@ -21,7 +21,7 @@ from typing import Any
 from dectrig_net.kernel.protocol import Envelope, Out
 from dectrig_net.kernel.topology import sensor_name
 from dectrig_net.kernel.triggers import SensorTrigger
-from dectrig_net.model.segments import Segment
+from dectrig_net.model.segments import Segment, level_crossings
 
 
 class SensorLogic:
@@ -111,15 +111,21 @@ class SensorLogic:
         # return t itself (the condition holds there), so the search is skipped.
         if changed or self.candidate != t:
             self._recompute()
-        out: list[Out] = []
+        return self._act(t, sample)
+
+    def _act(self, t: float, sample: bool) -> list[Out]:
+        """The end of a step at t, the candidate computed: transmit if it is due (or the
+        controller asked for a sample), else nothing."""
         if self.seg is not None and self._halt is None:
             if self.candidate <= t:
-                out.extend(self._transmit(t))
+                out = self._transmit(t)
                 self._postpone()
-            elif sample and self.times[-1:] != [t]:  # what it sent at t is fresh already
-                out.extend(self._transmit(t, sample=True))
+                return out
+            if sample and self.times[-1:] != [t]:  # what it sent at t is fresh already
+                out = self._transmit(t, sample=True)
                 self._recompute()
-        return out
+                return out
+        return []
 
     def finish(self, t_end: float) -> list[Out]:
         """Nothing to flush at the end of a run (no messages)."""
@@ -197,3 +203,55 @@ class SensorLogic:
         if self.max_silence is not None:
             cand = min(cand, max(self.now, self.law.t_last + self.max_silence))
         return cand
+
+
+def step_together(sensors: list[SensorLogic], t: float, segs: list[Segment]) -> list[list[Out]]:
+    """``[s.step(t, [a "segment" message carrying seg]) for s, seg in zip(sensors, segs)]``:
+    the same steps, outputs and states, with the level searches of all the sensors whose
+    segment is a row of one segment (the plant's new one, cut by ``Segment.component``)
+    run in one compiled call (``segments.level_crossings``).
+
+    Why: the plant's new segment reaches every sensor in the same superstep, and per
+    search the dispatch from Python (the law's call chain, numba's argument checks) cost
+    more than the compiled search itself. ``simulate``'s lean loop calls this there; the
+    role processes step one by one. A sensor whose law is not a level search
+    (``SensorTrigger.level_search`` False, or clocked), which is halted, whose search starts
+    past the segment's end, or whose search the compiled kernel leaves to a fallback,
+    searches alone exactly as its ``step`` would; so does every one when the compiled
+    search is not in force."""
+    whole: Segment | None = None
+    queries: list[tuple[int, float, float, float, float]] = []
+    batched: list[SensorLogic] = []
+    for s, seg in zip(sensors, segs, strict=True):
+        # ``step``'s handling of a segment message, nothing else in the inbox
+        s.now = t
+        s.seg = seg
+        s._deferred = None
+        law = s.law
+        src = seg.source()
+        if (law.level_search and src is not None and s._halt is None and not law.clocked
+                and (whole is None or src[0] is whole) and seg.comps == (s.index - 1,)):
+            query = law.level_query(seg, t)
+            if query is not None:
+                w2, start = query
+                end = seg.t0 + seg.h
+                if start <= end:  # else level_event's rule past the end (and not NaN)
+                    whole = src[0]
+                    queries.append((src[1], s.held, w2, start, end))
+                    batched.append(s)
+                    continue
+        s._recompute()
+    answers = level_crossings(whole, queries) if whole is not None else None
+    if answers is None:
+        for s in batched:
+            s._recompute()
+    else:
+        inf = math.inf
+        for s, (status, root, _, _) in zip(batched, answers, strict=True):
+            if status == 0.0:  # compiled_search.FOUND: level_event's root
+                s.candidate = s._bounded(root)
+            elif status == 1.0:  # NONE: level_event's inf
+                s.candidate = s._bounded(inf)
+            else:  # a fallback: the search alone takes it
+                s._recompute()
+    return [s._act(t, False) for s in sensors]

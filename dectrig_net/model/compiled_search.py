@@ -195,3 +195,21 @@ def values(coeffs: np.ndarray, t0: float, h: float, t: float, out: np.ndarray) -
         for i in range(n - 3, -1, -1):
             c0, c1 = coeffs[k, i] - c1, c0 + c1 * x2
         out[k] = c0 + c1 * x
+
+
+@numba.njit(cache=True)
+def level_crossings(coeffs: np.ndarray, grid: np.ndarray, s: np.ndarray, t0: float,
+                    h: float, queries: np.ndarray, out: np.ndarray) -> None:
+    """:func:`level_crossing` for several rows of one segment in one call: query q is
+    ``queries[q] = (k, held, w2, a, b)`` (the row k as a float), its answer
+    ``out[q] = (status, t, lo, hi)``, each the very floats :func:`level_crossing` returns
+    for it alone. Why: the plant's new segment reaches every sensor at once, and one
+    dispatch from Python for all of their searches costs about what one search's did."""
+    for q in range(queries.shape[0]):
+        status, root, lo, hi = level_crossing(
+            coeffs, grid, s, int(queries[q, 0]), t0, h, queries[q, 1], queries[q, 2],
+            queries[q, 3], queries[q, 4])
+        out[q, 0] = status
+        out[q, 1] = root
+        out[q, 2] = lo
+        out[q, 3] = hi

@@ -111,6 +111,11 @@ class Segment:
         seg.__dict__["_row_of"] = (self, k)
         return seg
 
+    def source(self) -> tuple[Segment, int] | None:
+        """(the segment this one was cut from by :meth:`component`, its row there), or
+        None: its coefficients and grid values are that row's, the very floats."""
+        return self.__dict__.get("_row_of")
+
     @_once
     def rows(self) -> list[tuple[float, float, list[float]]]:
         """Per row, for scalar Clenshaw without numpy overhead: the last two coefficients
@@ -233,6 +238,7 @@ def first_crossing(g: Callable[[Vector], Vector], a: float, b: float) -> float |
 # ``use_compiled`` has loaded it; None: the pure-Python search below.
 _compiled: Callable[..., tuple[int, float, float, float]] | None = None
 _compiled_values: Callable[..., None] | None = None  # ``compiled_search.values``
+_compiled_batch: Callable[..., None] | None = None  # ``compiled_search.level_crossings``
 # Level searches run in pure Python in this process, and after how many of them the
 # compiled search is loaded (None: never; ``use_compiled(after=...)``).
 _searches = 0
@@ -253,9 +259,9 @@ def use_compiled(on: bool = True, *, after: int = 0) -> bool:
     environment variable ``DECTRIG_COMPILED=0``, the pure-Python search stays
     (``DECTRIG_COMPILED=1`` makes ``simulate`` load it at once). The first
     use on a machine compiles (seconds), later ones load numba's cache."""
-    global _compiled, _compiled_values, _compile_after
+    global _compiled, _compiled_values, _compiled_batch, _compile_after
     if not on or os.environ.get("DECTRIG_COMPILED", "1") == "0":
-        _compiled, _compiled_values, _compile_after = None, None, None
+        _compiled, _compiled_values, _compiled_batch, _compile_after = None, None, None, None
     elif _compiled is None:
         if _searches < after:
             _compile_after = after
@@ -270,6 +276,7 @@ def use_compiled(on: bool = True, *, after: int = 0) -> bool:
             return False
         _compiled = compiled_search.level_crossing
         _compiled_values = compiled_search.values
+        _compiled_batch = compiled_search.level_crossings
     return _compiled is not None
 
 
@@ -313,6 +320,23 @@ def first_level_crossing(
             return first_crossing(g, a, b)
         return _polish(_level_g(seg, k, held, w2), lo, hi)  # POLISH
     return _level_search(seg, k, held, w2, a, b, g)
+
+
+def level_crossings(seg: Segment, queries: list[tuple[int, float, float, float, float]]
+                    ) -> list[list[float]] | None:
+    """The compiled search of :func:`first_level_crossing` for several rows of ``seg`` in
+    one call: query (k, held, w2, a, b), with a <= b, gives [status, t, lo, hi] of
+    ``compiled_search.level_crossing`` on row k, the floats a search of that row alone
+    gets (status 0: t is the instant; 1: none; 2 or 3: the caller runs
+    :func:`first_level_crossing` itself, which takes the fallback). None when the
+    compiled search is not in force (``use_compiled``): then each search runs alone."""
+    batch = _compiled_batch
+    if batch is None:
+        return None
+    out = np.empty((len(queries), 4))
+    batch(seg.coeffs, seg.grid_array, _FIXED_S, seg.t0, seg.h, np.array(queries, dtype=float),
+          out)
+    return out.tolist()
 
 
 def _level_g(seg: Segment, k: int, held: float, w2: float) -> Callable[[float], float]:

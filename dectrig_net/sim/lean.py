@@ -42,7 +42,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from dectrig_net.kernel.protocol import Envelope, Out, RoleRunner, well_formed
+from dectrig_net.model.segments import Segment
 from dectrig_net.sim.prepare import Setup
+from sensors.logic import SensorLogic, step_together
 
 Observer = Callable[[str, list[Out]], None]
 
@@ -77,6 +79,7 @@ def run_lean(
     runs = [runners[name] for name in names]
     assert all(r.medium is None for r in runs), "a shared medium needs the general path"
     roles = [r.role for r in runs]
+    sensing = [isinstance(role, SensorLogic) for role in roles]
     steps = [role.step for role in roles]
     next_times = [role.next_time for role in roles]
     halteds = [role.halted for role in roles]
@@ -121,15 +124,19 @@ def run_lean(
         t_prev = t
         rounds += 1
         active = [i for i in span if due[i] <= t]
+        together = None
         if len(active) > 1:
             for i in active:
                 waiting[i] = True
+            together = _fan_out(active, boxes, sensing, roles, t)
         for i in active:
             waiting[i] = False
             # RoleRunner.step: the messages due by t, in the canonical order, checked.
             box = boxes[i]
             valid: list[Envelope] = []  # a new list: the role never holds its inbox's list
-            if box:
+            if together is not None:  # stepped already, all at once (``_fan_out``)
+                outs = together[i]
+            elif box:
                 if len(box) == 1:
                     if box[0].deliver <= t:  # the usual case: that message, due now
                         valid = box
@@ -145,7 +152,9 @@ def run_lean(
                     valid = ready
                 if not all(map(well_formed, valid)):  # rare: keep the others, count the refused
                     valid = _checked(valid, rejected, i)
-            outs = steps[i](t, valid)
+                outs = steps[i](t, valid)
+            else:
+                outs = steps[i](t, valid)
             # What it still holds is all due later (what it is sent now comes below).
             p = pend[i] = min([e.deliver for e in box]) if box else inf
             a = nxt[i] = next_times[i]()
@@ -204,6 +213,32 @@ def run_lean(
     for i, r in enumerate(runs):
         r.rejected += rejected[i]
     return LeanRun(rounds, halt, halt_time)
+
+
+def _fan_out(active: list[int], boxes: list[list[Envelope]], sensing: list[bool],
+             roles: list[Any], t: float) -> dict[int, list[Out]] | None:
+    """The plant's new segment reaching the sensors: if every active role is a sensor whose
+    inbox holds one message, a segment due by t, they step here at once
+    (``sensors.logic.step_together``: their searches in one compiled call), their boxes
+    emptied, and this returns each one's outputs; else None (nothing done). The same
+    steps as one by one: in a superstep no role sees another's output of that superstep,
+    and a sensor's step touches only its own state."""
+    segs: list[Segment] = []
+    for i in active:
+        box = boxes[i]
+        if not sensing[i] or len(box) != 1:
+            return None
+        env = box[0]
+        seg = env.body.get("segment") if env.kind == "segment" else None
+        # what ``well_formed`` accepts without a check, due by t
+        if not isinstance(seg, Segment) or not env.deliver <= t:
+            return None
+        segs.append(seg)
+    sensors = [roles[i] for i in active]
+    outs = step_together(sensors, t, segs)
+    for i in active:
+        boxes[i] = []
+    return dict(zip(active, outs, strict=True))
 
 
 def _checked(ready: list[Envelope], rejected: list[int], i: int) -> list[Envelope]:

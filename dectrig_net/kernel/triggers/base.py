@@ -110,6 +110,26 @@ class SensorTrigger:
         there with nothing new. Default: ``max(now, t0)``."""
         return max(now, seg.t0)
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Set ``level_search``: True only where :meth:`next_event` is the very method
+        written beside the class's :meth:`level_query` (a subclass that overrides
+        ``next_event`` alone, as ``Dynamic`` and ``Mixed`` do, searches its own condition)."""
+        super().__init_subclass__(**kwargs)
+        owner = next(k for k in cls.__mro__ if "level_query" in k.__dict__)
+        cls.level_search = owner is not SensorTrigger and cls.next_event is owner.next_event
+
+    # True: next_event(seg, held, now) is level_event(seg, index, held, *level_query(seg,
+    # now)), set per class by __init_subclass__
+    level_search: ClassVar[bool] = False
+
+    def level_query(self, seg: Segment, now: float) -> tuple[float, float] | None:
+        """(w2, start) when :meth:`next_event` is exactly
+        ``level_event(seg, self.index, held, w2, start)`` (the paper's level condition
+        |x_{i,s} - x_i(t)| >= w_i |x_i(t)| from ``start`` on: ``level_search``), so that
+        a caller may run that search itself, several sensors' in one compiled call
+        (``sensors.logic.step_together``); None (this default) for any other law."""
+        return None
+
     def next_event(self, seg: Segment, held: float, now: float) -> float:
         """The first t >= now at which the sensor transmits, x(t) being ``seg`` and
         ``held`` the value the controller holds; inf if none before ``seg.t1``. ``now``

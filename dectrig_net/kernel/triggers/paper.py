@@ -34,9 +34,13 @@ class Decentralized(SensorTrigger):
             start = armed
         return start
 
+    def level_query(self, seg: Segment, now: float) -> tuple[float, float]:
+        """(w_i^2, :meth:`search_start`): :meth:`next_event` is that level search."""
+        return self.w * self.w, self.search_start(seg, now)
+
     def next_event(self, seg: Segment, held: float, now: float) -> float:
         """First t >= max(now, t_j + T_i) with (x_{i,s} - x_i(t))^2 >= w_i^2 x_i(t)^2, eq. (15)."""
-        return level_event(seg, self.index, held, self.w * self.w, self.search_start(seg, now))
+        return level_event(seg, self.index, held, *self.level_query(seg, now))
 
 
 class NoDwell(SensorTrigger):
@@ -52,9 +56,13 @@ class NoDwell(SensorTrigger):
         """Strictly after t_last (no dwell): ``after(t_last, now, seg.t0)``."""
         return after(self.t_last, now, seg.t0)
 
+    def level_query(self, seg: Segment, now: float) -> tuple[float, float]:
+        """(w_i^2, :meth:`search_start`): :meth:`next_event` is that level search."""
+        return self.w * self.w, self.search_start(seg, now)
+
     def next_event(self, seg: Segment, held: float, now: float) -> float:
         """First t > t_j, t >= now, with (x_{i,s} - x_i(t))^2 >= w_i^2 x_i(t)^2 (Remark 1)."""
-        return level_event(seg, self.index, held, self.w * self.w, self.search_start(seg, now))
+        return level_event(seg, self.index, held, *self.level_query(seg, now))
 
 
 class Centralized(SensorTrigger):

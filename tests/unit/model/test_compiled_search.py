@@ -229,3 +229,42 @@ def test_without_numba_the_python_search_stays(monkeypatch: pytest.MonkeyPatch) 
     monkeypatch.delattr(dectrig_net.model, "compiled_search")
     assert use_compiled(True) is False  # the import fails: pure Python, no error
     assert segments._compiled is None
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(cases(), min_size=1, max_size=5))
+def test_the_batched_search_is_each_search_alone(
+    cases_: list[tuple[Segment, int, float, float, float, float]],
+) -> None:
+    """``segments.level_crossings`` (one compiled call for several rows of one segment, as
+    the plant's new segment reaches every sensor) gives each row what the compiled search
+    of that row alone gives, and, where it settles, the pure-Python reference's instant."""
+    seg0 = cases_[0][0]
+    # one segment with a row per case (its row k), on the first case's time span
+    coeffs = np.stack([c[0].coeffs[c[1]] for c in cases_])
+    seg = Segment(seg0.t0, seg0.h, tuple(range(len(cases_))), coeffs)
+    queries = []
+    for k, (own, _, held, w2, a, b) in enumerate(cases_):
+        # the case's search window, as fractions of its own segment, on this one
+        fa, fb = (a - own.t0) / own.h, (b - own.t0) / own.h
+        lo = seg.t0 + fa * seg.h
+        queries.append((k, held, w2, lo, max(lo, min(seg.t1, seg.t0 + fb * seg.h))))
+    assert use_compiled(True)
+    got = segments.level_crossings(seg, queries)
+    assert got is not None and len(got) == len(queries)
+    for (k, held, w2, a, b), answer in zip(queries, got, strict=True):
+        alone = cs.level_crossing(seg.coeffs, seg.grid_array, segments._FIXED_S, k, seg.t0,
+                                  seg.h, held, w2, a, b)
+        assert np.array(answer).tobytes() == np.array(alone, dtype=float).tobytes()
+        comp = seg.component(k)
+        assert comp.source() == (seg, k)
+        use_compiled(False)
+        ref = first_level_crossing(comp, 0, held, w2, a, b, lambda ts, c=comp, h=held, w=w2:
+                                   (h - c(ts)[0]) ** 2 - w * c(ts)[0] ** 2)
+        assert use_compiled(True)
+        if answer[0] == cs.FOUND:
+            assert _same(ref, answer[1])
+        elif answer[0] == cs.NONE:
+            assert ref is None
+    use_compiled(False)
+    assert segments.level_crossings(seg, queries) is None  # pure Python: each alone

@@ -18,9 +18,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import sensors.logic as sensors_logic
 from dectrig_net.kernel.protocol import Out
+from dectrig_net.model import segments
 from dectrig_net.scenario import apply_overrides, load_scenario
-from dectrig_net.sim import lean
+from dectrig_net.sim import engine, lean
 from dectrig_net.sim.engine import simulate
 from dectrig_net.sim.prepare import prepare
 
@@ -163,3 +165,62 @@ def test_the_first_superstep_is_at_zero_and_every_role_takes_part() -> None:
     assert got == ref
     assert got["coordination"]["rounds"] >= 1
     assert all(math.copysign(1.0, t) > 0 for s in got["sensors"] for t in s["times"])
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenarios())
+def test_the_sensors_stepped_together_are_the_pure_python_reference(
+    case: tuple[str, list[str], int],
+) -> None:
+    """With the compiled search in force the lean loop steps the sensors that the plant's
+    new segment reaches all at once, their level searches in one compiled call
+    (``sensors.logic.step_together``); the reference is the general path with the
+    pure-Python search the role processes run. The same summary, bit for bit."""
+    name, sets, seed = case
+    _compiled_together_is_the_reference(prepare(
+        apply_overrides(load_scenario(name), sets), seed=seed,
+        duration=0.1 if name == "nonlinear-updates" else 0.3))
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_every_law_stepped_together_is_the_pure_python_reference(law: str) -> None:
+    """Each law once (the random scenarios may miss one): the level laws are batched, the
+    others (``Dynamic`` and ``Mixed`` too, subclasses of the paper's law with conditions of
+    their own) search alone; either way the reference's summary, bit for bit."""
+    sets = [f'run.trigger="{law}"']
+    if law == "mixed":
+        sets.append("trigger.epsilon=[1e-4, 1e-4, 1e-4, 1e-4]")
+    setup = prepare(apply_overrides(load_scenario("batch-reactor"), sets), duration=0.5)
+    batches = _compiled_together_is_the_reference(setup)
+    assert (batches > 0) == (law in ("decentralized", "no-dwell"))
+
+
+def _compiled_together_is_the_reference(setup: Any) -> int:
+    """Assert that the lean loop with the compiled search gives the summary of the general
+    path with the pure-Python search; returns how many batched searches it made."""
+    pytest.importorskip("numba")
+    batches = 0
+    real = sensors_logic.level_crossings
+
+    def counted(*args: Any) -> Any:
+        nonlocal batches
+        batches += 1
+        return real(*args)
+
+    before, after = segments._compiled is not None, engine.COMPILE_AFTER
+    try:
+        segments.use_compiled(False)
+        engine.COMPILE_AFTER = 10**15  # never switched on mid-run, whatever ran before
+        ref = simulate(setup, path="general")
+        assert segments._compiled is None
+        assert segments.use_compiled(True)
+        sensors_logic.level_crossings = counted  # type: ignore[assignment]
+        got = simulate(setup, path="lean")
+    finally:
+        sensors_logic.level_crossings = real  # type: ignore[assignment]
+        engine.COMPILE_AFTER = after
+        segments.use_compiled(before)
+    ref.pop("wall_time")
+    got.pop("wall_time")
+    assert got == ref
+    return batches
