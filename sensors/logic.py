@@ -220,7 +220,7 @@ def step_together(sensors: list[SensorLogic], t: float, segs: list[Segment]) -> 
     searches alone exactly as its ``step`` would; so does every one when the compiled
     search is not in force."""
     whole: Segment | None = None
-    queries: list[tuple[int, float, float, float, float]] = []
+    queries: list[float] = []  # (row, held, w2, start, end) per batched search, flat
     batched: list[SensorLogic] = []
     for s, seg in zip(sensors, segs, strict=True):
         # ``step``'s handling of a segment message, nothing else in the inbox
@@ -237,7 +237,7 @@ def step_together(sensors: list[SensorLogic], t: float, segs: list[Segment]) -> 
                 end = seg.t0 + seg.h
                 if start <= end:  # else level_event's rule past the end (and not NaN)
                     whole = src[0]
-                    queries.append((src[1], s.held, w2, start, end))
+                    queries += (src[1], s.held, w2, start, end)
                     batched.append(s)
                     continue
         s._recompute()

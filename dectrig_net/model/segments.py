@@ -322,10 +322,10 @@ def first_level_crossing(
     return _level_search(seg, k, held, w2, a, b, g)
 
 
-def level_crossings(seg: Segment, queries: list[tuple[int, float, float, float, float]]
-                    ) -> list[list[float]] | None:
+def level_crossings(seg: Segment, queries: list[float]) -> list[list[float]] | None:
     """The compiled search of :func:`first_level_crossing` for several rows of ``seg`` in
-    one call: query (k, held, w2, a, b), with a <= b, gives [status, t, lo, hi] of
+    one call. ``queries`` holds five floats per search, (k, held, w2, a, b) with a <= b,
+    one after the other; each gives [status, t, lo, hi] of
     ``compiled_search.level_crossing`` on row k, the floats a search of that row alone
     gets (status 0: t is the instant; 1: none; 2 or 3: the caller runs
     :func:`first_level_crossing` itself, which takes the fallback). None when the
@@ -333,9 +333,11 @@ def level_crossings(seg: Segment, queries: list[tuple[int, float, float, float, 
     batch = _compiled_batch
     if batch is None:
         return None
-    out = np.empty((len(queries), 4))
-    batch(seg.coeffs, seg.grid_array, _FIXED_S, seg.t0, seg.h, np.array(queries, dtype=float),
-          out)
+    count = len(queries) // 5
+    out = np.empty((count, 4))
+    # fromiter: half the cost of np.array on a list of tuples (~1.6 us, once per segment)
+    flat = np.fromiter(queries, float, 5 * count).reshape(count, 5)
+    batch(seg.coeffs, seg.grid_array, _FIXED_S, seg.t0, seg.h, flat, out)
     return out.tolist()
 
 

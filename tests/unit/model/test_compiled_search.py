@@ -249,8 +249,9 @@ def test_the_batched_search_is_each_search_alone(
         fa, fb = (a - own.t0) / own.h, (b - own.t0) / own.h
         lo = seg.t0 + fa * seg.h
         queries.append((k, held, w2, lo, max(lo, min(seg.t1, seg.t0 + fb * seg.h))))
+    flat = [float(v) for q in queries for v in q]
     assert use_compiled(True)
-    got = segments.level_crossings(seg, queries)
+    got = segments.level_crossings(seg, flat)
     assert got is not None and len(got) == len(queries)
     for (k, held, w2, a, b), answer in zip(queries, got, strict=True):
         alone = cs.level_crossing(seg.coeffs, seg.grid_array, segments._FIXED_S, k, seg.t0,
@@ -267,4 +268,4 @@ def test_the_batched_search_is_each_search_alone(
         elif answer[0] == cs.NONE:
             assert ref is None
     use_compiled(False)
-    assert segments.level_crossings(seg, queries) is None  # pure Python: each alone
+    assert segments.level_crossings(seg, flat) is None  # pure Python: each alone
