@@ -213,3 +213,16 @@ def level_crossings(coeffs: np.ndarray, grid: np.ndarray, s: np.ndarray, t0: flo
         out[q, 1] = root
         out[q, 2] = lo
         out[q, 3] = hi
+
+
+@numba.njit(cache=True)
+def value(coeffs: np.ndarray, k: int, t0: float, h: float, t: float) -> float:
+    """Row k of ``coeffs`` at the scalar t: ``Segment.value``, operation for operation
+    (what a sensor sends when it transmits)."""
+    n = coeffs.shape[1]
+    x = 2.0 * (t - t0) / h - 1.0
+    x2 = 2 * x
+    c0, c1 = coeffs[k, n - 2], coeffs[k, n - 1]
+    for i in range(n - 3, -1, -1):
+        c0, c1 = coeffs[k, i] - c1, c0 + c1 * x2
+    return c0 + c1 * x

@@ -156,7 +156,10 @@ class Segment:
 
     def value(self, k: int, t: float) -> float:
         """Row k at a scalar t: the same Clenshaw recurrence, operation for operation,
-        as ``numpy.polynomial.chebyshev.chebval``, so the same float as ``self(t)[k]``."""
+        as ``numpy.polynomial.chebyshev.chebval``, so the same float as ``self(t)[k]``
+        (compiled once ``use_compiled`` has loaded the compiled search: the same float)."""
+        if _compiled_value is not None:
+            return _compiled_value(self.coeffs, k, self.t0, self.h, t)
         c_last, c_next, rest = self.rows[k]
         x = 2.0 * (t - self.t0) / self.h - 1.0
         x2 = 2 * x
@@ -239,6 +242,7 @@ def first_crossing(g: Callable[[Vector], Vector], a: float, b: float) -> float |
 _compiled: Callable[..., tuple[int, float, float, float]] | None = None
 _compiled_values: Callable[..., None] | None = None  # ``compiled_search.values``
 _compiled_batch: Callable[..., None] | None = None  # ``compiled_search.level_crossings``
+_compiled_value: Callable[..., float] | None = None  # ``compiled_search.value``
 # Level searches run in pure Python in this process, and after how many of them the
 # compiled search is loaded (None: never; ``use_compiled(after=...)``).
 _searches = 0
@@ -259,9 +263,10 @@ def use_compiled(on: bool = True, *, after: int = 0) -> bool:
     environment variable ``DECTRIG_COMPILED=0``, the pure-Python search stays
     (``DECTRIG_COMPILED=1`` makes ``simulate`` load it at once). The first
     use on a machine compiles (seconds), later ones load numba's cache."""
-    global _compiled, _compiled_values, _compiled_batch, _compile_after
+    global _compiled, _compiled_values, _compiled_batch, _compiled_value, _compile_after
     if not on or os.environ.get("DECTRIG_COMPILED", "1") == "0":
-        _compiled, _compiled_values, _compiled_batch, _compile_after = None, None, None, None
+        _compiled = _compiled_values = _compiled_batch = _compiled_value = None
+        _compile_after = None
     elif _compiled is None:
         if _searches < after:
             _compile_after = after
@@ -277,6 +282,7 @@ def use_compiled(on: bool = True, *, after: int = 0) -> bool:
         _compiled = compiled_search.level_crossing
         _compiled_values = compiled_search.values
         _compiled_batch = compiled_search.level_crossings
+        _compiled_value = compiled_search.value
     return _compiled is not None
 
 

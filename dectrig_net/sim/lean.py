@@ -109,7 +109,7 @@ def run_lean(
         # Coordinator.advance: t = max(0, min over the roles of min(next, pending)). The
         # builtin min returns the first of the smallest as the coordinator's loop does;
         # they differ only on a NaN in first place, which the loop ignores (then it runs).
-        t = min(due)
+        t = smallest = min(due)
         if t != t:
             t = inf
             for d in due:
@@ -123,7 +123,12 @@ def run_lean(
             raise RuntimeError(f"time would go backwards: {t} < {t_prev}")
         t_prev = t
         rounds += 1
-        active = [i for i in span if due[i] <= t]
+        if t is smallest and due.count(t) == 1:
+            # the usual case: t is the smallest due time itself (no NaN ahead, not raised
+            # to 0), so the roles due by t are those due at t, and one role is
+            active = [due.index(t)]
+        else:
+            active = [i for i in span if due[i] <= t]
         together = None
         if len(active) > 1:
             for i in active:

@@ -141,16 +141,21 @@ def test_each_helper_is_the_python_one(
 def test_values_are_the_scalar_values(
     case: tuple[Segment, int, float, float, float, float], f: float
 ) -> None:
-    """``Segment.values`` compiled (what the plant reads its state off) is
-    ``Segment.value`` row by row."""
+    """``Segment.values`` compiled (what the plant reads its state off) is the pure-Python
+    ``Segment.value`` row by row, and so is ``Segment.value`` compiled."""
     seg = case[0]
     t = seg.t0 + f * seg.h
     use_compiled(False)
     ref = seg.values(t)
+    scalar = [seg.value(k, t) for k in range(len(seg.comps))]
     assert use_compiled(True)
     got = seg.values(t)
     assert ref.tobytes() == got.tobytes()
-    assert ref.tolist() == [seg.value(k, t) for k in range(len(seg.comps))]
+    assert ref.tolist() == scalar
+    # ``Segment.value`` compiled (what a transmitting sensor sends): the same Python floats
+    compiled = [seg.value(k, t) for k in range(len(seg.comps))]
+    assert all(type(v) is float for v in compiled)
+    assert np.array(compiled).tobytes() == np.array(scalar).tobytes()
 
 
 def test_first_float_walks_the_same_way_near_a_root() -> None:
