@@ -254,4 +254,5 @@ def step_together(sensors: list[SensorLogic], t: float, segs: list[Segment]) -> 
                 s.candidate = s._bounded(inf)
             else:  # a fallback: the search alone takes it
                 s._recompute()
-    return [s._act(t, False) for s in sensors]
+    # ``_act`` does nothing unless the candidate is due (no sample was asked for)
+    return [s._act(t, False) if s.candidate <= t else [] for s in sensors]
