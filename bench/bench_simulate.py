@@ -2,17 +2,23 @@
 
 Runs, in one process and side by side, ``dectrig_net.sim.engine.simulate`` on
 batch-reactor for 10 s, once with the compiled crossing search (numba, loaded before the
-timing: what a sweep or a long run gets), once with the pure-Python search (what the
-role processes of ``dectrig run`` and a short one-shot ``simulate`` run), once on the
-general superstep path (``path="general"``: the coordinator and runners of the networked
-run, with the compiled search; ``simulate`` takes the lean loop of ``sim/lean.py``), and
-``bench/naive_reference.py`` (scipy solve_ivp with event functions, DOP853, rtol 1e-12)
-on the same scenario, then compares the event instants. Each is timed as the best of
-``--repeat`` interleaved runs, since the machine is shared and the minimum is the least
-disturbed measurement. It also prints the one-time cost of loading the compiled search
-(numba's import and cache), which a process pays once: a one-shot ``dectrig simulate``
-of this scenario does not win it back, which is why ``simulate`` loads it only after
-``engine.COMPILE_AFTER`` searches.
+timing: what a sweep or a long run gets), once on the lean loop with the sensors stepped
+one by one (``lean.TOGETHER`` off: what stepping the sensors that the plant's new segment
+reaches together, their searches in one compiled call, saves), once with the pure-Python
+search (what the role processes of ``dectrig run`` and a short one-shot ``simulate``
+run), once on the general superstep path (``path="general"``: the coordinator and
+runners of the networked run, with the compiled search; ``simulate`` takes the lean loop
+of ``sim/lean.py``), and ``bench/naive_reference.py`` (scipy solve_ivp with event
+functions, DOP853, rtol 1e-12) on the same scenario, then compares the event instants.
+Each is timed as the best of ``--repeat`` interleaved runs, since the machine is shared
+and the minimum is the least disturbed measurement. It also prints the one-time cost of
+loading the compiled search (numba's import and cache), which a process pays once: a
+one-shot ``dectrig simulate`` of this scenario does not win it back, which is why
+``simulate`` loads it only after ``engine.COMPILE_AFTER`` searches.
+
+The load (``os.getloadavg``) is printed before and after: the machine is shared, and the
+plain script's solve_ivp loses more to other users' load than ``simulate`` does, so
+ratios measured under load overstate the quiet ones.
 
     .venv/bin/python bench/bench_simulate.py [--duration 10] [--repeat 7] [--profile 25]
         [--profile-path auto|lean|general]
@@ -25,6 +31,7 @@ and per transmission; ``--profile N`` adds the top N entries of a profile of sim
 from __future__ import annotations  # noqa: I001 (dectrig_net before numpy, see below)
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -42,6 +49,7 @@ from naive_reference import naive_decentralized
 
 from dectrig_net.model import segments
 from dectrig_net.scenario import load_scenario
+from dectrig_net.sim import lean
 from dectrig_net.sim.engine import simulate
 from dectrig_net.sim.prepare import prepare
 
@@ -62,6 +70,7 @@ def main() -> None:
     ap.add_argument("--profile-path", default="auto", choices=["auto", "lean", "general"],
                     help="the superstep loop profiled (auto: the lean one here)")
     args = ap.parse_args()
+    load_before = os.getloadavg()
 
     setup = prepare(load_scenario(args.scenario), duration=args.duration)
     sys_, d, init = setup.system, setup.design, setup.scenario.initial
@@ -82,13 +91,23 @@ def main() -> None:
         finally:
             segments.use_compiled(True)
 
-    # Interleaved, so that all four see the same spells of load from other users.
+    def sim_one_by_one() -> dict[str, Any]:
+        lean.TOGETHER = False
+        try:
+            return simulate(setup)
+        finally:
+            lean.TOGETHER = True
+
+    # Interleaved, so that all five see the same spells of load from other users.
     sims, pys, naives, sims_cpu, pys_cpu, naives_cpu = [], [], [], [], [], []
-    gens, gens_cpu = [], []
+    gens, gens_cpu, ones, ones_cpu = [], [], [], []
     for _ in range(args.repeat):
         t, c, summary = timed(lambda: simulate(setup))
         sims.append(t)
         sims_cpu.append(c)
+        t, c, summary_one = timed(sim_one_by_one)
+        ones.append(t)
+        ones_cpu.append(c)
         t, c, summary_gen = timed(lambda: simulate(setup, path="general"))
         gens.append(t)
         gens_cpu.append(c)
@@ -104,30 +123,35 @@ def main() -> None:
     summary.pop("wall_time")
     summary_py.pop("wall_time")
     summary_gen.pop("wall_time")
+    summary_one.pop("wall_time")
     same = summary == summary_py
     same_gen = summary == summary_gen
+    same_one = summary == summary_one
 
     print(f"scenario {args.scenario}, {args.duration} s of plant time, best of {args.repeat}")
-    t_gen = min(gens)
+    t_gen, t_one = min(gens), min(ones)
 
     def median(xs: list[float]) -> float:
         return sorted(xs)[len(xs) // 2]
 
-    print(f"{'':>8} {'simulate':>10} {'(python)':>10} {'(general)':>10} {'naive':>10}")
-    print(f"{'best s':>8} {t_sim:>10.4f} {t_py:>10.4f} {t_gen:>10.4f} {t_naive:>10.4f}")
+    print(f"{'':>8} {'simulate':>10} {'(1 by 1)':>10} {'(python)':>10} {'(general)':>10} "
+          f"{'naive':>10}")
+    print(f"{'best s':>8} {t_sim:>10.4f} {t_one:>10.4f} {t_py:>10.4f} {t_gen:>10.4f} "
+          f"{t_naive:>10.4f}")
     print(
-        f"{'median s':>8} {median(sims):>10.4f} {median(pys):>10.4f} {median(gens):>10.4f} "
-        f"{median(naives):>10.4f}"
+        f"{'median s':>8} {median(sims):>10.4f} {median(ones):>10.4f} {median(pys):>10.4f} "
+        f"{median(gens):>10.4f} {median(naives):>10.4f}"
     )
     print(
-        f"{'best cpu':>8} {min(sims_cpu):>10.4f} {min(pys_cpu):>10.4f} "
+        f"{'best cpu':>8} {min(sims_cpu):>10.4f} {min(ones_cpu):>10.4f} {min(pys_cpu):>10.4f} "
         f"{min(gens_cpu):>10.4f} {min(naives_cpu):>10.4f}"
     )
     print(
         f"simulate: the compiled search {'in force' if compiled else 'NOT available'}; "
         f"loading it cost {load_cpu:.3f} s of CPU once; the summary with the pure-Python "
         f"search is {'the same, bit for bit' if same else 'DIFFERENT'}; on the general "
-        f"path {'the same, bit for bit' if same_gen else 'DIFFERENT'}"
+        f"path {'the same, bit for bit' if same_gen else 'DIFFERENT'}; with the sensors "
+        f"stepped one by one {'the same, bit for bit' if same_one else 'DIFFERENT'}"
     )
     worst = 0.0
     for e, ref in zip(summary["sensors"], naive, strict=True):
@@ -146,7 +170,8 @@ def main() -> None:
         f"search {t_naive / t_py:.2f}x wall, {min(naives_cpu) / min(pys_cpu):.2f}x CPU; on "
         f"the general path {t_naive / t_gen:.2f}x wall, {min(naives_cpu) / min(gens_cpu):.2f}x "
         f"CPU (the lean loop {t_gen / t_sim:.2f}x faster, CPU "
-        f"{min(gens_cpu) / min(sims_cpu):.2f}x)"
+        f"{min(gens_cpu) / min(sims_cpu):.2f}x); the sensors stepped together "
+        f"{t_one / t_sim:.2f}x faster than one by one (CPU {min(ones_cpu) / min(sims_cpu):.2f}x)"
     )
     print(f"worst instant disagreement: {worst:.3e} s (target <= 1e-9 s)")
     rounds = summary["coordination"]["rounds"]
@@ -160,6 +185,10 @@ def main() -> None:
         f"naive:    {1e6 * t_naive / tx:.1f} us per transmission "
         f"(CPU {1e6 * min(naives_cpu) / tx:.1f})"
     )
+    load_after = os.getloadavg()
+    print(f"load average (1, 5, 15 min) before: {load_before[0]:.2f} {load_before[1]:.2f} "
+          f"{load_before[2]:.2f}; after: {load_after[0]:.2f} {load_after[1]:.2f} "
+          f"{load_after[2]:.2f}")
     if args.profile:
         import cProfile
         import pstats

@@ -23,7 +23,12 @@ a result and nothing else:
   impairment is the same here as in the general path);
 * no active role sees a message sent in its own superstep: one sent to a role still to
   step waits until every active role has stepped, any other arrives at once; the first
-  role (in the roles' order) to halt fixes the end at that superstep's t.
+  role (in the roles' order) to halt fixes the end at that superstep's t;
+* when the active roles are sensors each holding one new segment (the plant's answer to
+  an input: one superstep in four on batch-reactor), they step at once
+  (``sensors.logic.step_together``), their level searches in one compiled call: the same
+  steps, since no role sees another's output of its superstep and a sensor's step
+  touches only its own state.
 
 It calls the role objects themselves (``plant/``, ``sensors/``, ``controller/``): the
 float operations of a run are theirs, in the same order. What it does not cover is a
@@ -47,6 +52,11 @@ from dectrig_net.sim.prepare import Setup
 from sensors.logic import SensorLogic, step_together
 
 Observer = Callable[[str, list[Out]], None]
+
+# Step the sensors the plant's new segment reaches all at once (``_fan_out``); False:
+# one by one, as the general path does (``bench/bench_simulate.py`` measures both side
+# by side; the results are the same either way).
+TOGETHER = True
 
 
 def covers(setup: Setup) -> bool:
@@ -80,6 +90,7 @@ def run_lean(
     assert all(r.medium is None for r in runs), "a shared medium needs the general path"
     roles = [r.role for r in runs]
     sensing = [isinstance(role, SensorLogic) for role in roles]
+    fan_out = TOGETHER
     steps = [role.step for role in roles]
     next_times = [role.next_time for role in roles]
     halteds = [role.halted for role in roles]
@@ -133,7 +144,8 @@ def run_lean(
         if len(active) > 1:
             for i in active:
                 waiting[i] = True
-            together = _fan_out(active, boxes, sensing, roles, t)
+            if fan_out:
+                together = _fan_out(active, boxes, sensing, roles, t)
         for i in active:
             waiting[i] = False
             # RoleRunner.step: the messages due by t, in the canonical order, checked.
