@@ -173,6 +173,15 @@ def main() -> None:
         f"{min(gens_cpu) / min(sims_cpu):.2f}x); the sensors stepped together "
         f"{t_one / t_sim:.2f}x faster than one by one (CPU {min(ones_cpu) / min(sims_cpu):.2f}x)"
     )
+    # Each repeat's own ratio (the two timed seconds apart, so under the same spell of
+    # load), the median over the repeats: steadier than the ratio of two bests when
+    # the load comes and goes.
+    paired = median([n / s for n, s in zip(naives, sims, strict=True)])
+    paired_cpu = median([n / s for n, s in zip(naives_cpu, sims_cpu, strict=True)])
+    paired_one = median([o / s for o, s in zip(ones_cpu, sims_cpu, strict=True)])
+    print(f"paired (median over the repeats of each repeat's ratio): simulate / naive "
+          f"{paired:.2f}x wall, {paired_cpu:.2f}x CPU; together / one by one {paired_one:.2f}x "
+          "CPU")
     print(f"worst instant disagreement: {worst:.3e} s (target <= 1e-9 s)")
     rounds = summary["coordination"]["rounds"]
     tx = sum(e["transmissions"] for e in summary["sensors"])
