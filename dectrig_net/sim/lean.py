@@ -23,7 +23,12 @@ a result and nothing else:
   impairment is the same here as in the general path);
 * no active role sees a message sent in its own superstep: one sent to a role still to
   step waits until every active role has stepped, any other arrives at once; the first
-  role (in the roles' order) to halt fixes the end at that superstep's t.
+  role (in the roles' order) to halt fixes the end at that superstep's t;
+* when the active roles are sensors each holding one new segment (the plant's answer to
+  an input: one superstep in four on batch-reactor), they step at once
+  (``sensors.logic.step_together``), their level searches in one compiled call: the same
+  steps, since no role sees another's output of its superstep and a sensor's step
+  touches only its own state.
 
 It calls the role objects themselves (``plant/``, ``sensors/``, ``controller/``): the
 float operations of a run are theirs, in the same order. What it does not cover is a
@@ -42,9 +47,16 @@ from dataclasses import dataclass
 from typing import Any
 
 from dectrig_net.kernel.protocol import Envelope, Out, RoleRunner, well_formed
+from dectrig_net.model.segments import Segment
 from dectrig_net.sim.prepare import Setup
+from sensors.logic import SensorLogic, step_together
 
 Observer = Callable[[str, list[Out]], None]
+
+# Step the sensors the plant's new segment reaches all at once (``_fan_out``); False:
+# one by one, as the general path does (``bench/bench_simulate.py`` measures both side
+# by side; the results are the same either way).
+TOGETHER = True
 
 
 def covers(setup: Setup) -> bool:
@@ -77,6 +89,8 @@ def run_lean(
     runs = [runners[name] for name in names]
     assert all(r.medium is None for r in runs), "a shared medium needs the general path"
     roles = [r.role for r in runs]
+    sensing = [isinstance(role, SensorLogic) for role in roles]
+    fan_out = TOGETHER
     steps = [role.step for role in roles]
     next_times = [role.next_time for role in roles]
     halteds = [role.halted for role in roles]
@@ -106,7 +120,7 @@ def run_lean(
         # Coordinator.advance: t = max(0, min over the roles of min(next, pending)). The
         # builtin min returns the first of the smallest as the coordinator's loop does;
         # they differ only on a NaN in first place, which the loop ignores (then it runs).
-        t = min(due)
+        t = smallest = min(due)
         if t != t:
             t = inf
             for d in due:
@@ -120,16 +134,26 @@ def run_lean(
             raise RuntimeError(f"time would go backwards: {t} < {t_prev}")
         t_prev = t
         rounds += 1
-        active = [i for i in span if due[i] <= t]
+        if t is smallest and due.count(t) == 1:
+            # the usual case: t is the smallest due time itself (no NaN ahead, not raised
+            # to 0), so the roles due by t are those due at t, and one role is
+            active = [due.index(t)]
+        else:
+            active = [i for i in span if due[i] <= t]
+        together = None
         if len(active) > 1:
             for i in active:
                 waiting[i] = True
+            if fan_out:
+                together = _fan_out(active, boxes, sensing, roles, t)
         for i in active:
             waiting[i] = False
             # RoleRunner.step: the messages due by t, in the canonical order, checked.
             box = boxes[i]
             valid: list[Envelope] = []  # a new list: the role never holds its inbox's list
-            if box:
+            if together is not None:  # stepped already, all at once (``_fan_out``)
+                outs = together[i]
+            elif box:
                 if len(box) == 1:
                     if box[0].deliver <= t:  # the usual case: that message, due now
                         valid = box
@@ -145,7 +169,9 @@ def run_lean(
                     valid = ready
                 if not all(map(well_formed, valid)):  # rare: keep the others, count the refused
                     valid = _checked(valid, rejected, i)
-            outs = steps[i](t, valid)
+                outs = steps[i](t, valid)
+            else:
+                outs = steps[i](t, valid)
             # What it still holds is all due later (what it is sent now comes below).
             p = pend[i] = min([e.deliver for e in box]) if box else inf
             a = nxt[i] = next_times[i]()
@@ -204,6 +230,32 @@ def run_lean(
     for i, r in enumerate(runs):
         r.rejected += rejected[i]
     return LeanRun(rounds, halt, halt_time)
+
+
+def _fan_out(active: list[int], boxes: list[list[Envelope]], sensing: list[bool],
+             roles: list[Any], t: float) -> dict[int, list[Out]] | None:
+    """The plant's new segment reaching the sensors: if every active role is a sensor whose
+    inbox holds one message, a segment due by t, they step here at once
+    (``sensors.logic.step_together``: their searches in one compiled call), their boxes
+    emptied, and this returns each one's outputs; else None (nothing done). The same
+    steps as one by one: in a superstep no role sees another's output of that superstep,
+    and a sensor's step touches only its own state."""
+    segs: list[Segment] = []
+    for i in active:
+        box = boxes[i]
+        if not sensing[i] or len(box) != 1:
+            return None
+        env = box[0]
+        seg = env.body.get("segment") if env.kind == "segment" else None
+        # what ``well_formed`` accepts without a check, due by t
+        if not isinstance(seg, Segment) or not env.deliver <= t:
+            return None
+        segs.append(seg)
+    sensors = [roles[i] for i in active]
+    outs = step_together(sensors, t, segs)
+    for i in active:
+        boxes[i] = []
+    return dict(zip(active, outs, strict=True))
 
 
 def _checked(ready: list[Envelope], rejected: list[int], i: int) -> list[Envelope]:
