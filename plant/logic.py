@@ -241,8 +241,9 @@ class PlantLogic:
 
     def _new_segment(self, t: float) -> list[Out]:
         """Compute the segment from (t, x, u) and address it (or its components) to the sensors."""
+        # Its scalar rows are made when first read (pure Python only: compiled, the values
+        # come from the coefficients) and handed down to components made after that.
         self.seg = seg_all = Segment(t, self.h, self._comps, self.prop.coeffs(self.x, self.u))
-        _ = seg_all.rows  # made once here (the plant reads its state off them) for all sensors
         self.seg_end = t + self.h
         self.segments_sent += self.n
         out = []
