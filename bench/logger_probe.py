@@ -22,6 +22,9 @@ wrapper. Each probe changes one thing or only looks:
 - ``trim``: ``malloc_trim(0)`` every ``every`` seconds: if that gives the memory back it was
   free memory glibc kept (fragmentation), not memory in use.
 - ``tracemalloc``: CPython's allocations traced, the top growing lines written at the end.
+- ``capture``: every telemetry message the logger records is appended, pickled, to
+  ``out`` with the suffix ``.telemetry.pkl`` (with its wall instant), for
+  ``bench/logger_replay.py``: the same rows fed to the recorder without zenoh or the run.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-PROBES = ("stats", "noop-rerun", "no-footer", "sync-flush", "trim", "tracemalloc")
+PROBES = ("stats", "noop-rerun", "no-footer", "sync-flush", "trim", "tracemalloc", "capture")
 
 
 class MallInfo2(ctypes.Structure):
@@ -60,6 +63,25 @@ def _rss_kib() -> int:
     return -1
 
 
+def anon_parts(smaps: str = "/proc/self/smaps", min_mib: int = 512) -> dict[str, int]:
+    """Resident KiB of each anonymous mapping of at least ``min_mib`` MiB (by start address:
+    the allocators' arenas, one per mimalloc: rerun_bindings' and pyarrow's), and of all the
+    other anonymous mappings together (``"rest"``: glibc's thread arenas, CPython's object
+    arenas, large blocks, thread stacks)."""
+    out: dict[str, int] = {"rest": 0}
+    key: str | None = None
+    for line in Path(smaps).read_text().splitlines():
+        head = line.split()
+        if len(head) >= 5 and "-" in head[0] and not head[0].endswith(":"):
+            a, b = (int(x, 16) for x in head[0].split("-"))
+            anon = len(head) == 5 or head[5].startswith("[anon")
+            key = None if not anon else head[0].split("-")[0] if b - a >= min_mib << 20 else (
+                "rest")
+        elif key is not None and line.startswith("Rss:"):
+            out[key] = out.get(key, 0) + int(head[1])
+    return out
+
+
 def _sample(libc: Any, t0: float) -> dict[str, Any]:
     import tracemalloc
 
@@ -71,6 +93,7 @@ def _sample(libc: Any, t0: float) -> dict[str, Any]:
         "glibc_used": (mi.uordblks + mi.hblkhd) // 1024,
         "glibc_free": mi.fordblks // 1024,
         "gc_objects": len(gc.get_objects()),
+        "anon": anon_parts(),
     }
     try:
         import pyarrow as pa
@@ -128,6 +151,19 @@ def install(probes: set[str], out: Path, every: float) -> None:
                 rec.flush()
 
             viz.recorder.Recorder.flush = flush_and_wait  # type: ignore[method-assign]
+        if "capture" in probes:
+            import pickle
+
+            import viz.logger
+
+            record = viz.logger.LoggerNode._telemetry
+            sink = out.with_suffix(".telemetry.pkl").open("ab")
+
+            def capture(self: Any, o: dict[str, Any]) -> None:
+                pickle.dump((time.monotonic() - t0, o), sink, protocol=pickle.HIGHEST_PROTOCOL)
+                record(self, o)
+
+            viz.logger.LoggerNode._telemetry = capture  # type: ignore[method-assign]
         snapshots: list[Any] = []
         types: list[Counter[str]] = []  # what the collector tracked after the first minute
 
@@ -187,7 +223,13 @@ def report(out: Path, since: float) -> list[str]:
     later = [r for r in rows if r["wall"] >= since] or rows
     lines = [f"logger probe: {len(later)} samples from wall {later[0]['wall']:.0f} s to "
              f"{later[-1]['wall']:.0f} s (KiB; slope KiB/min, least squares)"]
-    for key in ("rss", "glibc_used", "glibc_free", "arrow", "traced", "gc_objects", "trimmed"):
+    keys = ["rss", "glibc_used", "glibc_free", "arrow", "traced", "gc_objects", "trimmed"]
+    for r in later:
+        for k, v in r.pop("anon", {}).items():
+            r[f"anon {k}"] = v
+            if f"anon {k}" not in keys:
+                keys.append(f"anon {k}")
+    for key in keys:
         pts = [(r["wall"], r[key]) for r in later if key in r]
         if len(pts) < 2:
             continue
@@ -196,7 +238,7 @@ def report(out: Path, since: float) -> list[str]:
         mv = sum(v for _, v in pts) / n
         den = sum((t - mt) ** 2 for t, _ in pts)
         k = sum((t - mt) * (v - mv) for t, v in pts) / den if den else 0.0
-        lines.append(f"  {key:<11} {pts[0][1]:>9} -> {pts[-1][1]:>9}   slope {60 * k:+9.1f}")
+        lines.append(f"  {key:<17} {pts[0][1]:>9} -> {pts[-1][1]:>9}   slope {60 * k:+9.1f}")
     if grown:
         lines.append("  objects the collector tracks, grown since wall 60 s: " + ", ".join(
             f"{name} {n:+d}" for name, n in grown))
