@@ -22,6 +22,9 @@ wrapper. Each probe changes one thing or only looks:
 - ``trim``: ``malloc_trim(0)`` every ``every`` seconds: if that gives the memory back it was
   free memory glibc kept (fragmentation), not memory in use.
 - ``tracemalloc``: CPython's allocations traced, the top growing lines written at the end.
+- ``as-built``: the logger's allocator settings left out (``viz.preload.bound_memory`` does
+  nothing: rerun's mimalloc purges late, glibc's thresholds move), to measure them against;
+  ``purge-only``: only mimalloc's zero purge delay, glibc as built.
 - ``capture``: every telemetry message the logger records is appended, pickled, to
   ``out`` with the suffix ``.telemetry.pkl`` (with its wall instant), for
   ``bench/logger_replay.py``: the same rows fed to the recorder without zenoh or the run.
@@ -38,7 +41,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-PROBES = ("stats", "noop-rerun", "no-footer", "sync-flush", "trim", "tracemalloc", "capture")
+PROBES = ("stats", "noop-rerun", "no-footer", "sync-flush", "trim", "tracemalloc", "capture",
+          "as-built", "purge-only")
 
 
 class MallInfo2(ctypes.Structure):
@@ -114,7 +118,18 @@ def _types() -> Counter[str]:
 def install(probes: set[str], out: Path, every: float) -> None:
     """Wrap the logger's entry point so that its process runs ``probes`` (see the module)."""
     import viz.logger as logger_module
+    import viz.preload
 
+    if {"as-built", "purge-only"} & probes:
+        import os
+
+        def purge_only() -> None:
+            for key, value in viz.preload.MIMALLOC_ENV.items():
+                os.environ.setdefault(key, value)
+
+        # looked up when the forked logger calls it (dectrig_net.net.processes)
+        viz.preload.bound_memory = (  # type: ignore[assignment]
+            purge_only if "purge-only" in probes else lambda: None)
     original = logger_module.run_logger
 
     def wrapped(*args: Any, **kwargs: Any) -> int:

@@ -343,6 +343,7 @@ class EarlyLogger:
 def _early_logger_main() -> int:
     from viz import preload  # standard library only: the import of rerun starts now
 
+    preload.bound_memory()  # before rerun loads: its allocator reads the environment then
     preload.start()
     from viz.logger import run_early_logger  # numpy, zenoh: meanwhile, on this thread
 
