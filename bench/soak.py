@@ -18,10 +18,13 @@ wall clock's jitter, virtual time not at all).
     .venv/bin/python bench/soak.py --clock realtime --duration 600 --record /tmp/soak.rrd
 
 ``--probe NAME`` (repeatable; bench-only, see ``bench/logger_probe.py``) looks inside the
-logger: ``stats`` (glibc's, pyarrow's and CPython's shares of its memory), ``noop-rerun``
-(rerun's calls made no-ops), ``trim`` (``malloc_trim`` every ``--every`` s), ``tracemalloc``.
-Allocator settings go in the environment of this command (``MALLOC_ARENA_MAX=2 ...``): the
-roles and the logger are forked from it.
+logger: ``stats`` (glibc's, pyarrow's and CPython's shares of its memory, rerun's and
+pyarrow's mimalloc arenas apart), ``noop-rerun`` (rerun's calls made no-ops), ``trim``
+(``malloc_trim`` every ``--every`` s), ``tracemalloc``, ``capture`` (the telemetry saved for
+``bench/logger_replay.py``), ``as-built`` / ``purge-only`` (the logger's allocator settings,
+``viz.preload.bound_memory``, left out / only mimalloc's). Other allocator settings go in the
+environment of this command (``MALLOC_ARENA_MAX=2 ...``): the roles and the logger are
+forked from it.
 """
 
 from __future__ import annotations
