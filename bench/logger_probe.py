@@ -22,10 +22,9 @@ wrapper. Each probe changes one thing or only looks:
 - ``trim``: ``malloc_trim(0)`` every ``every`` seconds: if that gives the memory back it was
   free memory glibc kept (fragmentation), not memory in use.
 - ``tracemalloc``: CPython's allocations traced, the top growing lines written at the end.
-- ``as-built``: the logger's allocator setting left out (``viz.preload.bound_memory`` does
-  nothing: rerun's mimalloc purges late), to measure it against; ``purge-only``: only
-  mimalloc's zero purge delay (measured while the logger also fixed glibc's thresholds,
-  since dropped: now the same as the logger's own setting).
+- ``as-built``: the logger's allocator settings left out (``viz.preload.bound_memory`` does
+  nothing: rerun's mimalloc purges late, glibc's thresholds move), to measure them against;
+  ``purge-only``: only mimalloc's zero purge delay, glibc as built.
 - ``capture``: every telemetry message the logger records is appended, pickled, to
   ``out`` with the suffix ``.telemetry.pkl`` (with its wall instant), for
   ``bench/logger_replay.py``: the same rows fed to the recorder without zenoh or the run.

@@ -21,10 +21,10 @@ wall clock's jitter, virtual time not at all).
 logger: ``stats`` (glibc's, pyarrow's and CPython's shares of its memory, rerun's and
 pyarrow's mimalloc arenas apart), ``noop-rerun`` (rerun's calls made no-ops), ``trim``
 (``malloc_trim`` every ``--every`` s), ``tracemalloc``, ``capture`` (the telemetry saved for
-``bench/logger_replay.py``), ``as-built`` (the logger's allocator setting,
-``viz.preload.bound_memory``, left out), ``purge-only`` (see ``bench/logger_probe.py``).
-Other allocator settings go in the environment of this command (``MALLOC_ARENA_MAX=2
-...``): the roles and the logger are forked from it.
+``bench/logger_replay.py``), ``as-built`` / ``purge-only`` (the logger's allocator settings,
+``viz.preload.bound_memory``, left out / only mimalloc's). Other allocator settings go in the
+environment of this command (``MALLOC_ARENA_MAX=2 ...``): the roles and the logger are
+forked from it.
 """
 
 from __future__ import annotations

@@ -14,8 +14,8 @@ then takes what they leave (measured in three A/B rounds under load 1-4, whole c
 / without the logger: 1.06, 1.08, 1.13 at nice 10 against 1.14, 1.12, 1.11 at 0; within the
 noise); not more: on a machine saturated by others it would wait long for its share.
 
-:func:`bound_memory` sets rerun's allocator so that memory freed is given back at once (it
-must run before rerun's native module loads: the logger's first act).
+:func:`bound_memory` sets the logger process's allocators so that memory freed is given
+back at once (it must run before rerun's native module loads: the logger's first act).
 """
 
 from __future__ import annotations
@@ -40,6 +40,16 @@ NICE = 10
 # (bench/logger_replay.py; docs/benchmarks.md, issue 20). Read by mimalloc as it loads,
 # so set before rerun is imported; a value the user set is kept.
 MIMALLOC_ENV = {"MIMALLOC_PURGE_DELAY": "0"}
+# glibc's ``mallopt`` parameters (malloc.h): fixed thresholds instead of glibc's dynamic
+# ones. After a large block is freed glibc raises its mmap threshold to that block's size
+# and its trim threshold to twice it (up to 32 / 64 MiB): the logger's per-flush arrays
+# (the plant's rows, 130-550 KiB each) then came from the heap, and how much of the heap's
+# freed top stayed resident depended on the instant (the logger's heap 22-27 MiB, up and
+# down with the flushes). Fixed, blocks of 128 KiB and more are mapped and unmapped by
+# themselves, and a free top above 128 KiB is given back.
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+GLIBC_THRESHOLD = 128 * 1024
 
 
 class _Preload:
@@ -77,12 +87,25 @@ _PRELOAD = _Preload()
 
 
 def bound_memory() -> None:
-    """Make rerun's allocator give freed memory back at once (see ``MIMALLOC_ENV``): call
-    first thing in the logger process, before rerun is imported (its mimalloc reads the
-    environment as it loads). glibc's own allocator is left as it is: its heap rose the
-    same, 20 -> 22 MiB, in soaks with and without fixed mmap and trim thresholds."""
+    """Make the logger process's allocators give freed memory back at once (see
+    ``MIMALLOC_ENV`` and ``GLIBC_THRESHOLD``): call first thing in the logger process,
+    before rerun is imported (its mimalloc reads the environment as it loads). Harmless
+    where glibc is not the C library (nothing is changed then)."""
     for key, value in MIMALLOC_ENV.items():
         os.environ.setdefault(key, value)
+    if sys.platform != "linux":
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        return
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    mallopt(M_MMAP_THRESHOLD, GLIBC_THRESHOLD)
+    mallopt(M_TRIM_THRESHOLD, GLIBC_THRESHOLD)
 
 
 def start() -> None:
