@@ -44,9 +44,11 @@ MIMALLOC_ENV = {"MIMALLOC_PURGE_DELAY": "0"}
 # ones. After a large block is freed glibc raises its mmap threshold to that block's size
 # and its trim threshold to twice it (up to 32 / 64 MiB): the logger's per-flush arrays
 # (the plant's rows, 130-550 KiB each) then came from the heap, and how much of the heap's
-# freed top stayed resident depended on the instant (the logger's heap 22-27 MiB, up and
-# down with the flushes). Fixed, blocks of 128 KiB and more are mapped and unmapped by
-# themselves, and a free top above 128 KiB is given back.
+# freed top stayed resident depended on the instant: in 10-minute soaks without fixed
+# thresholds the logger's heap went up and down between 20 and 30 MiB with the flushes
+# (samples 30 s apart), with them it rose smoothly from 19.4 to 22.4 MiB. Fixed, blocks
+# of 128 KiB and more are mapped and unmapped by themselves, and a free top above 128 KiB
+# is given back.
 M_TRIM_THRESHOLD = -1
 M_MMAP_THRESHOLD = -3
 GLIBC_THRESHOLD = 128 * 1024
