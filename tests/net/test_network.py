@@ -170,9 +170,11 @@ def test_impaired_runs_are_identical_and_equal_simulate() -> None:
 
 
 # zenoh's own settings (DECTRIG_ZENOH, on every process of the run) change how messages
-# travel, never what the run computes. The peer mesh with lowlatency is left out: its
-# start-up is unreliable at 8 sensors and more (docs/design.md); 4 sensors come up.
-ALL_SETTINGS = "lowlatency,no-shm,direct-callbacks"
+# travel, never what the run computes. Through the router, all three; on the peer mesh,
+# all but lowlatency, whose start-up there is unreliable (docs/design.md: 32 and 8 sensors,
+# and once a 4-sensor run of this very test in a fresh-clone CI run, a sensor that never
+# came up): a known limitation of zenoh's lowlatency transport, not what this checks.
+SETTINGS = {"1": "no-shm,direct-callbacks", "0": "lowlatency,no-shm,direct-callbacks"}
 
 
 @pytest.mark.timeout(300)
@@ -180,7 +182,7 @@ ALL_SETTINGS = "lowlatency,no-shm,direct-callbacks"
 def test_runs_under_zenohs_own_settings_equal_simulate(
     direct: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setenv("DECTRIG_ZENOH", ALL_SETTINGS)
+    monkeypatch.setenv("DECTRIG_ZENOH", SETTINGS[direct])
     monkeypatch.setenv("DECTRIG_DIRECT", direct)
     run = networked.__wrapped__  # not the cache: these are runs under other settings
 
