@@ -486,7 +486,6 @@ def run_logger(
     direct: bool = False,
 ) -> int:
     """Entry point of ``dectrig logger``: the exit code."""
-    preload.bound_memory()  # a spawned logger: before the sink opener imports rerun
     install_signal_handlers()
     keep_pandas_out()  # nothing here uses it (viz.without_pandas)
     if record is None and not serve:

@@ -15,7 +15,7 @@ then takes what they leave (measured in three A/B rounds under load 1-4, whole c
 noise); not more: on a machine saturated by others it would wait long for its share.
 
 :func:`bound_memory` sets the logger process's allocators so that memory freed is given
-back at once (it must run before rerun's native module loads: the logger's first act).
+back at once; :func:`start` calls it, before rerun's native module loads.
 """
 
 from __future__ import annotations
@@ -66,6 +66,9 @@ class _Preload:
             if self._started:
                 return
             self._started = True
+        # Every way into rerun in the logger process starts here, so the allocators are
+        # set here, once, before rerun's native module loads.
+        bound_memory()
         threading.Thread(target=self._import, name="import-rerun", daemon=True).start()
 
     def _import(self) -> None:

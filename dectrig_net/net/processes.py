@@ -341,10 +341,9 @@ class EarlyLogger:
 
 
 def _early_logger_main() -> int:
-    from viz import preload  # standard library only: the import of rerun starts now
+    from viz import preload  # standard library only
 
-    preload.bound_memory()  # before rerun loads: its allocator reads the environment then
-    preload.start()
+    preload.start()  # the import of rerun, after its allocator's settings (preload.bound_memory)
     from viz.logger import run_early_logger  # numpy, zenoh: meanwhile, on this thread
 
     return run_early_logger(INHERITED_FD)

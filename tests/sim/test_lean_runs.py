@@ -18,15 +18,19 @@ IMPAIRED = ['network.sensor_to_controller.loss={model="bernoulli",p=0.2}',
             "network.controller_to_plant.latency=0.0005"]
 
 
-@pytest.mark.timeout(300)
-@pytest.mark.parametrize("name, sets, duration", [
+# (scenario, overrides, plant seconds): ideal and impaired links, updates, 4 and 32 sensors
+RUNS = [
     ("batch-reactor", [], 10.0),
     ("batch-reactor", IMPAIRED, 10.0),
     ("nonlinear", [], 2.0),
     ("nonlinear-updates", ['network.controller_to_sensors.loss={model="bernoulli",p=0.3}'], 2.0),
     ("oscillators", [], 5.0),
     ("oscillators", ["system.count=16", *IMPAIRED], 0.5),  # 32 sensors
-])
+]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("name, sets, duration", RUNS)
 def test_lean_equals_general_on_whole_built_in_runs(
     name: str, sets: list[str], duration: float
 ) -> None:
@@ -40,13 +44,8 @@ def test_lean_equals_general_on_whole_built_in_runs(
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("name, sets, duration", [
-    ("batch-reactor", [], 10.0),
-    ("batch-reactor", IMPAIRED, 10.0),
-    ("nonlinear", [], 2.0),
-    ("nonlinear-updates", ['network.controller_to_sensors.loss={model="bernoulli",p=0.3}'], 2.0),
-    ("oscillators", ["system.count=16", *IMPAIRED], 0.5),  # 32 sensors
-])
+# the same runs but the 4-oscillator one (its cases as they were before RUNS was shared)
+@pytest.mark.parametrize("name, sets, duration", [r for r in RUNS if r != ("oscillators", [], 5.0)])
 def test_the_compiled_lean_loop_equals_the_pure_python_general_path(
     name: str, sets: list[str], duration: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:
